@@ -1,0 +1,249 @@
+"""Belief filtering (thesis 3.2 prediction-estimation cycle) that exploits banded transitions.
+
+The ring HMMs of Chapter 6 have K ~ 400-600 states and each state only stays, advances or
+skips, so ``T[a]`` is cyclically banded: ``T[a, s, (s + d) mod K] != 0`` only for a few offsets
+``d``.  A dense update costs K^2 per step; the banded one costs D*K and runs in numba.
+
+Semantics (shared with the dense reference :func:`filter_dense`):
+
+* At an episode's first step ``b = b0 * E[:, o]`` normalised (``b0`` uniform by default);
+  then ``b_t = normalise((b_{t-1} @ T[act[t-1]]) * E[:, o_t])``.
+* If the normaliser is 0 the observation was impossible: the belief is reset to uniform (not
+  conditioned on that observation, as in thesis 6.2 where the lost robot reports state 0) and
+  the reset is counted.  Episode starts are not resets.
+* The reported most likely state is the argmax of ``b_t``, ties to the lowest index.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from statemerge.algorithms.pomdp import POMDP, episode_bounds
+
+__all__ = ["Band", "FilterResult", "to_band", "ring_band", "filter_beliefs", "filter_dense"]
+
+
+@dataclass
+class Band:
+    """Cyclically banded transitions.
+
+    offsets  (D,) int, distinct, each in (-K/2, K/2]
+    values   (A, D, K) float: ``values[a, d, s] = P((s + offsets[d]) mod K | s, a)``
+    """
+
+    offsets: np.ndarray
+    values: np.ndarray
+
+    @property
+    def n_states(self) -> int:
+        return int(self.values.shape[2])
+
+    @property
+    def n_actions(self) -> int:
+        return int(self.values.shape[0])
+
+    def dense(self) -> np.ndarray:
+        """The (A, K, K) transition array."""
+        A, D, K = self.values.shape
+        T = np.zeros((A, K, K))
+        s = np.arange(K)
+        for d, off in enumerate(self.offsets):
+            T[:, s, (s + off) % K] += self.values[:, d, :]
+        return T
+
+
+def _signed(off: np.ndarray, K: int) -> np.ndarray:
+    off = np.mod(off, K)
+    return np.where(off > K // 2, off - K, off)
+
+
+def to_band(T: np.ndarray, atol: float = 0.0) -> Band:
+    """The band of a dense (A, K, K) array: every cyclic offset with an entry > atol."""
+    T = np.asarray(T, dtype=float)
+    if T.ndim == 2:
+        T = T[None]
+    A, K, _ = T.shape
+    a_, i_, j_ = np.nonzero(T > atol)
+    offs = np.unique(_signed(j_ - i_, K))
+    if offs.size == 0:
+        offs = np.array([0])
+    s = np.arange(K)
+    vals = np.stack([T[:, s, (s + o) % K] for o in offs], axis=1)
+    return Band(offsets=offs.astype(np.int64), values=np.ascontiguousarray(vals))
+
+
+def ring_band(K: int, p_stay: float, p_advance: float, p_skip: float) -> Band:
+    """An HMM ring (A = 1) where every state stays, advances by 1 or skips by 2."""
+    vals = np.empty((1, 3, K))
+    vals[0, 0], vals[0, 1], vals[0, 2] = p_stay, p_advance, p_skip
+    return Band(offsets=np.array([0, 1, 2]), values=vals)
+
+
+@dataclass
+class FilterResult:
+    """states (N,) argmax belief per step; n_resets; reset (N,) bool (steps that reset);
+    beliefs (N, K) when requested, else None; final (K,) the last belief."""
+
+    states: np.ndarray
+    n_resets: int
+    reset: np.ndarray
+    final: np.ndarray
+    beliefs: np.ndarray | None = None
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _filter_band(offs, bandT, Et, b0, obs, act, starts, lengths, pad_lo, pad_hi,
+                 states, resets, beliefs, store, final):  # pragma: no cover - numba
+    """Banded forward filter. ``bandT[a, d, j] = P(j | j - offs[d], a)`` (indexed by target).
+
+    The belief lives unnormalised in ``ext[pad_lo: pad_lo + K]`` with wrap-around copies on both
+    sides, so every shifted read is a contiguous slice; the normaliser of step t is folded into
+    step t+1's update, so each step makes D + 1 vectorisable passes over K values.
+    """
+    A, D, K = bandT.shape
+    ext = np.zeros(pad_lo + K + pad_hi)
+    pred = np.empty(K)
+    cur = ext[pad_lo: pad_lo + K]  # a view: the current (unnormalised) belief
+    inv = 1.0
+    n_resets = 0
+    for e in range(starts.shape[0]):
+        s0 = starts[e]
+        for t in range(s0, s0 + lengths[e]):
+            o = obs[t]
+            tot = 0.0
+            mx = 0.0
+            if t == s0:
+                for j in range(K):
+                    v = b0[j] * Et[o, j]
+                    cur[j] = v
+                    tot += v
+                    mx = max(mx, v)
+            else:
+                a = act[t - 1]
+                # Separate contiguous views per offset let LLVM vectorise each pass.
+                bt = bandT[a, 0]
+                ed = ext[pad_lo - offs[0]: pad_lo - offs[0] + K]
+                for j in range(K):
+                    pred[j] = ed[j] * bt[j]
+                for d in range(1, D):
+                    bt = bandT[a, d]
+                    ed = ext[pad_lo - offs[d]: pad_lo - offs[d] + K]
+                    for j in range(K):
+                        pred[j] += ed[j] * bt[j]
+                eo = Et[o]
+                for j in range(K):
+                    v = pred[j] * eo[j] * inv
+                    cur[j] = v
+                    tot += v
+                    mx = max(mx, v)
+            if not (tot > 0.0):
+                # Impossible observation: lost; restart from uniform.
+                u = 1.0 / K
+                for j in range(K):
+                    cur[j] = u
+                tot = 1.0
+                mx = u
+                resets[t] = True
+                n_resets += 1
+            inv = 1.0 / tot
+            # First index of the maximum, branch-free so that it vectorises.
+            best = K
+            for j in range(K):
+                best = min(best, j if cur[j] == mx else K)
+            states[t] = best
+            if store:
+                for j in range(K):
+                    beliefs[t, j] = cur[j] * inv
+            for j in range(pad_lo):
+                ext[j] = ext[K + j]
+            for j in range(pad_hi):
+                ext[pad_lo + K + j] = ext[pad_lo + j]
+    for j in range(K):
+        final[j] = cur[j] * inv
+    return n_resets
+
+
+def _inputs(T, E, obs, act, lengths):
+    if isinstance(T, POMDP):
+        E = T.E if E is None else E
+        T = T.T
+    band = T if isinstance(T, Band) else to_band(T)
+    E = np.asarray(E, dtype=float)
+    obs = np.asarray(obs, dtype=np.int64)
+    N = obs.shape[0]
+    act = np.zeros(N, dtype=np.int64) if act is None else np.asarray(act, dtype=np.int64)
+    lengths = np.array([N] if lengths is None else lengths, dtype=np.int64)
+    if lengths.sum() != N:
+        raise ValueError(f"lengths sum to {lengths.sum()}, expected {N}")
+    bounds = episode_bounds(lengths)
+    inside = np.ones(N, dtype=bool)
+    inside[bounds[1:] - 1] = False
+    if N and (np.any(act[inside] < 0) or np.any(act[inside] >= band.n_actions)):
+        raise ValueError("act must be in 0..A-1 on every step except an episode's last")
+    if N and (obs.min() < 0 or obs.max() >= E.shape[1]):
+        raise ValueError(f"obs must be in 0..{E.shape[1] - 1}")
+    return band, E, obs, act, lengths, bounds
+
+
+def filter_beliefs(T: Band | np.ndarray | POMDP, E: np.ndarray | None, obs: np.ndarray,
+                   act: np.ndarray | None = None, lengths: np.ndarray | None = None,
+                   b0: np.ndarray | None = None, return_beliefs: bool = False) -> FilterResult:
+    """Filter a trace; ``T`` is a :class:`Band`, a dense (A, K, K) array (its band is
+    extracted) or a POMDP (then ``E`` may be None).  ``E`` (K, O).  ``act=None``: an HMM.
+
+    ``return_beliefs`` stores the full (N, K) belief array (N*K*8 bytes: keep N small).
+    """
+    band, E, obs, act, lengths, bounds = _inputs(T, E, obs, act, lengths)
+    K = band.n_states
+    N = obs.shape[0]
+    offs = band.offsets.astype(np.int64)
+    s = np.arange(K)
+    # Re-index by target state: bandT[a, d, j] = values[a, d, (j - off) mod K].
+    bandT = np.ascontiguousarray(np.stack([band.values[:, d, (s - o) % K] for d, o in enumerate(offs)],
+                                          axis=1))
+    b0 = np.full(K, 1.0 / K) if b0 is None else np.asarray(b0, dtype=float)
+    pad_lo = int(max(0, offs.max()))
+    pad_hi = int(max(0, -offs.min()))
+    states = np.zeros(N, dtype=np.int64)
+    resets = np.zeros(N, dtype=bool)
+    beliefs = np.empty((N, K) if return_beliefs else (0, K))
+    final = np.zeros(K)
+    n = _filter_band(offs, bandT, np.ascontiguousarray(E.T), b0, obs, act, bounds[:-1].copy(), lengths,
+                     pad_lo, pad_hi, states, resets, beliefs, return_beliefs, final)
+    return FilterResult(states=states, n_resets=int(n), reset=resets, final=final,
+                        beliefs=beliefs if return_beliefs else None)
+
+
+def filter_dense(T: np.ndarray | Band | POMDP, E: np.ndarray | None, obs: np.ndarray,
+                 act: np.ndarray | None = None, lengths: np.ndarray | None = None,
+                 b0: np.ndarray | None = None) -> FilterResult:
+    """The plain numpy dense reference (one matrix-vector product per step); always stores beliefs."""
+    if isinstance(T, POMDP):
+        E = T.E if E is None else E
+        T = T.T
+    Td = T.dense() if isinstance(T, Band) else np.asarray(T, dtype=float)
+    if Td.ndim == 2:
+        Td = Td[None]
+    _, E, obs, act, lengths, bounds = _inputs(Td, E, obs, act, lengths)
+    K = Td.shape[1]
+    N = obs.shape[0]
+    b0 = np.full(K, 1.0 / K) if b0 is None else np.asarray(b0, dtype=float)
+    beliefs = np.empty((N, K))
+    resets = np.zeros(N, dtype=bool)
+    starts = set(bounds[:-1].tolist())
+    b = b0
+    for t in range(N):
+        prior = b0 if t in starts else b @ Td[act[t - 1]]
+        b = prior * E[:, obs[t]]
+        z = b.sum()
+        if z > 0:
+            b = b / z
+        else:
+            b = np.full(K, 1.0 / K)
+            resets[t] = True
+        beliefs[t] = b
+    return FilterResult(states=np.argmax(beliefs, axis=1), n_resets=int(resets.sum()), reset=resets,
+                        final=beliefs[-1].copy() if N else b0.copy(), beliefs=beliefs)

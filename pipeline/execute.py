@@ -1,0 +1,173 @@
+"""Running one instance: load inputs, call the pure stage function, validate, publish.
+
+This is the only code that touches a stage's data. It runs in the runner's process
+(serial executor) or in a worker process (local pool, later Dask); everything it
+receives is a picklable :class:`Task`, and it returns a plain dict, never raising
+across the process boundary.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+import traceback
+import warnings
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from statemerge.pipeline.codeversion import library_versions
+from statemerge.pipeline.errors import StatemergeError, UsageError
+from statemerge.pipeline.schema import TableSchema
+from statemerge.pipeline.stage import REGISTRY, Item, Table
+from statemerge.pipeline.store import ArtifactStore
+
+__all__ = ["Task", "InputSpec", "execute", "load_registry", "load_output"]
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    """A slot's data: gathered items (coords, stage, key, output) or an external path."""
+
+    many: bool
+    items: tuple[tuple[dict[str, Any], str, str, str], ...] = ()
+    external: str | None = None
+
+
+@dataclass(frozen=True)
+class Task:
+    store: str
+    registry: tuple[str, ...]
+    sys_path: tuple[str, ...]
+    stage: str
+    node: str
+    label: str
+    key: str
+    params: dict[str, Any]
+    inputs: dict[str, InputSpec | None]
+    coords: dict[str, Any] = field(default_factory=dict)
+    code_version: str = ""
+    modules: tuple[str, ...] = ()
+    input_keys: dict[str, Any] = field(default_factory=dict)
+    experiment: str = ""
+
+
+_loaded: set[tuple[str, ...]] = set()
+
+
+def load_registry(modules: tuple[str, ...] | list[str], sys_path: tuple[str, ...] | list[str] = ()) -> None:
+    """Import the registry modules (and each module their STAGES list names)."""
+    key = tuple(modules) + ("|",) + tuple(sys_path)
+    if key in _loaded:
+        return
+    for p in sys_path:
+        if p not in sys.path:
+            sys.path.insert(0, p)
+    for name in modules:
+        try:
+            mod = importlib.import_module(name)
+        except ImportError as exc:
+            raise UsageError(f"registry module '{name}' cannot be imported: {exc}") from None
+        for sub in getattr(mod, "STAGES", []):
+            if isinstance(sub, str):
+                importlib.import_module(sub)
+    _loaded.add(key)
+
+
+def load_output(store: ArtifactStore, stage: str, key: str, output: str, as_arrow: bool = False) -> Any:
+    """Load one output of a published artifact: a DataFrame/Table or a Path."""
+    art = store.get(stage, key)
+    if art is None:
+        raise StatemergeError(f"input artifact {stage}/{key[:12]} is missing or incomplete in {store.root}")
+    path = art.file(output)
+    if path.suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(path)
+        if as_arrow:
+            return table
+        import polars as pl
+
+        return pl.from_arrow(table)
+    return path
+
+
+def _load_inputs(task: Task, store: ArtifactStore) -> dict[str, Any]:
+    sd = REGISTRY[task.stage]
+    out: dict[str, Any] = {}
+    for slot, spec in task.inputs.items():
+        decl = sd.inputs[slot]
+        if spec is None:
+            out[slot] = None
+            continue
+        if spec.external is not None:
+            out[slot] = Path(spec.external)
+            continue
+        items = [Item(coords=c, value=load_output(store, st, k, o, decl.as_arrow)) for c, st, k, o in spec.items]
+        out[slot] = items if spec.many else items[0].value
+    return out
+
+
+def execute(task: Task) -> dict[str, Any]:
+    """Compute and publish one artifact unless someone already has. Never raises."""
+    t0 = time.perf_counter()
+    try:
+        load_registry(task.registry, task.sys_path)
+        store = ArtifactStore(task.store)
+        with store.lock(task.key):
+            existing = store.get(task.stage, task.key)
+            if existing is not None:  # a concurrent run published it while we waited
+                return {"status": "reused", "key": task.key, "path": str(existing.path),
+                        "wall_s": time.perf_counter() - t0, "warnings": []}
+            sd = REGISTRY[task.stage]
+            inputs = _load_inputs(task, store)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                t_run = time.perf_counter()
+                result = sd.func(**inputs, **task.params)
+                run_s = time.perf_counter() - t_run
+            if not isinstance(result, dict):
+                raise TypeError(f"stage function returned {type(result).__name__}, expected a dict of outputs")
+            meta = result.pop("_meta", {})
+            missing = [o for o in sd.outputs if o not in result]
+            extra = [o for o in result if o not in sd.outputs]
+            if missing or extra:
+                raise TypeError(f"stage returned outputs {sorted(result)}, declared {sorted(sd.outputs)}")
+            files: dict[str, tuple[str, bytes, dict[str, Any]]] = {}
+            for name, decl in sd.outputs.items():
+                data, info = decl.encode(result[name], f"stage '{sd.name}' output '{name}'")
+                info["type"] = decl.type_name
+                if isinstance(decl, Table) and isinstance(decl.schema, TableSchema):
+                    info["truth"] = decl.schema.truth
+                files[name] = (name + decl.suffix, data, info)
+            msgs = [f"{w.category.__name__}: {w.message}" for w in caught]
+            manifest = {
+                "node": task.node,
+                "label": task.label,
+                "experiment": task.experiment,
+                "coords": task.coords,
+                "kind": sd.kind,
+                "params": task.params,
+                "inputs": task.input_keys,
+                "code_version": task.code_version,
+                "modules": list(task.modules),
+                "created": datetime.now(UTC).isoformat(timespec="seconds"),
+                "wall_time_s": round(run_s, 6),
+                "libraries": library_versions(),
+                "warnings": msgs,
+                "meta": meta,
+            }
+            art = store.publish(sd.name, task.key, files, manifest)
+        return {"status": "ran", "key": task.key, "path": str(art.path), "wall_s": time.perf_counter() - t0,
+                "warnings": msgs}
+    except UsageError as exc:
+        return {"status": "error", "usage": True, "message": str(exc), "traceback": traceback.format_exc()}
+    except BaseException as exc:  # noqa: BLE001 - wrapped once, with context, for the runner
+        if isinstance(exc, KeyboardInterrupt):
+            raise
+        return {"status": "error", "usage": False, "message": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc()}
+
+

@@ -1,0 +1,195 @@
+"""The runner: resolve the DAG for the targets, run only missing artifacts, in parallel.
+
+Executors implement the tiny :class:`Executor` interface (``submit`` returning a
+``concurrent.futures.Future``, ``shutdown``); ``serial`` runs in-process, ``local``
+(the default) uses a process pool. A distributed engine (Dask) registers itself
+in :data:`EXECUTORS` the same way.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from statemerge.pipeline.config import Instance, Plan, stage_modules
+from statemerge.pipeline.errors import StageFailed, UsageError
+from statemerge.pipeline.execute import InputSpec, Task, execute, load_registry
+from statemerge.pipeline.store import ArtifactStore
+
+__all__ = ["Executor", "SerialExecutor", "LocalExecutor", "EXECUTORS", "RunResult", "run_plan", "make_task"]
+
+
+class Executor(Protocol):
+    """What the runner needs from an execution engine."""
+
+    def submit(self, fn: Callable[[Task], dict[str, Any]], task: Task) -> Future: ...
+
+    def shutdown(self) -> None: ...
+
+
+class SerialExecutor:
+    """Runs each task immediately in this process (debugging, tiny plans)."""
+
+    def submit(self, fn: Callable[[Task], dict[str, Any]], task: Task) -> Future:
+        fut: Future = Future()
+        fut.set_result(fn(task))
+        return fut
+
+    def shutdown(self) -> None:
+        pass
+
+
+def _worker_init(registry: tuple[str, ...], sys_path: tuple[str, ...]) -> None:
+    load_registry(registry, sys_path)
+
+
+class LocalExecutor:
+    """A pool of worker processes on this machine (spawned: safe with polars' threads)."""
+
+    def __init__(self, jobs: int, registry: tuple[str, ...], sys_path: tuple[str, ...]) -> None:
+        import multiprocessing as mp
+
+        # one BLAS/polars thread per worker: jobs processes already fill the cores, and
+        # single-threaded reductions keep results bit-for-bit reproducible.
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "POLARS_MAX_THREADS",
+                    "NUMBA_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
+        self._pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                                         initializer=_worker_init, initargs=(registry, sys_path))
+
+    def submit(self, fn: Callable[[Task], dict[str, Any]], task: Task) -> Future:
+        return self._pool.submit(fn, task)
+
+    def shutdown(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+EXECUTORS: dict[str, Callable[..., Executor]] = {
+    "serial": lambda jobs, registry, sys_path: SerialExecutor(),
+    "local": LocalExecutor,
+}
+
+
+@dataclass
+class InstanceResult:
+    instance: Instance
+    status: str  # cached | ran | reused
+    wall_s: float = 0.0
+    path: str = ""
+    warnings: list[str] = field(default_factory=list)
+
+
+@dataclass
+class RunResult:
+    plan: Plan
+    results: list[InstanceResult]
+    wall_s: float
+
+    def count(self, status: str) -> int:
+        return sum(r.status == status for r in self.results)
+
+
+def make_task(inst: Instance, store: ArtifactStore, registry: Sequence[str], sys_path: Sequence[str],
+              experiment: str) -> Task:
+    inputs: dict[str, InputSpec | None] = {}
+    for slot, b in inst.inputs.items():
+        if b is None:
+            inputs[slot] = None
+        elif b.external is not None:
+            inputs[slot] = InputSpec(many=b.many, external=str(b.external.path))
+        else:
+            inputs[slot] = InputSpec(many=b.many, items=tuple((i.coords, i.stage.name, i.key, o) for i, o in b.refs))
+    return Task(store=str(store.root), registry=tuple(registry), sys_path=tuple(sys_path), stage=inst.stage.name,
+                node=inst.node, label=inst.label, key=inst.key, params=inst.params, inputs=inputs,
+                coords=inst.coords, code_version=inst.code_version, modules=tuple(stage_modules(inst.stage)),
+                input_keys={s: (b.keys() if b is not None else None) for s, b in inst.inputs.items()},
+                experiment=experiment)
+
+
+def run_plan(plan: Plan, store: ArtifactStore, targets: Sequence[Instance], *, registry: Sequence[str],
+             sys_path: Sequence[str] = (), executor: str = "local", jobs: int | None = None,
+             on_event: Callable[[str, InstanceResult | Instance, int, int], None] | None = None,
+             force: Sequence[str] = ()) -> RunResult:
+    """Run everything the targets need that is not already in the store.
+
+    on_event(kind, obj, done, total) is called with kind "cached", "start", "ran", "reused".
+    force: node names whose instances are recomputed even if cached (their artifact is replaced).
+    """
+    t0 = time.perf_counter()
+    todo = plan.closure(targets)
+    total = len(todo)
+    results: dict[int, InstanceResult] = {}
+    pending: list[Instance] = []
+    done = 0
+    for inst in todo:
+        art = store.get(inst.stage.name, inst.key)
+        if art is not None and inst.node not in force:
+            results[id(inst)] = InstanceResult(inst, "cached", path=str(art.path))
+            done += 1
+            if on_event:
+                on_event("cached", results[id(inst)], done, total)
+        else:
+            if art is not None:
+                store.remove(art)
+            pending.append(inst)
+    if pending:
+        jobs = jobs or os.cpu_count() or 1
+        kind = executor
+        if kind == "local" and (jobs == 1 or len(pending) == 1):
+            kind = "serial"  # a pool's start-up costs more than it saves here
+        try:
+            ex = EXECUTORS[kind](jobs, tuple(registry), tuple(sys_path))
+        except KeyError:
+            raise UsageError(f"unknown executor '{executor}' (known: {', '.join(EXECUTORS)})") from None
+        waiting = {id(i): sum(1 for u in set(map(id, i.upstream())) if u not in results) for i in pending}
+        dependents: dict[int, list[Instance]] = {}
+        for i in pending:
+            for u in {id(x) for x in i.upstream()}:
+                dependents.setdefault(u, []).append(i)
+        ready = [i for i in pending if waiting[id(i)] == 0]
+        running: dict[Future, Instance] = {}
+        failure: tuple[Instance, dict[str, Any]] | None = None
+        try:
+            while ready or running:
+                while ready and failure is None:
+                    inst = ready.pop(0)
+                    if on_event:
+                        on_event("start", inst, done, total)
+                    running[ex.submit(execute, make_task(inst, store, registry, sys_path, plan.experiment))] = inst
+                if not running:
+                    break
+                finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    inst = running.pop(fut)
+                    try:
+                        out = fut.result()
+                    except BaseException as exc:  # the worker process itself died
+                        out = {"status": "error", "usage": False, "message": f"worker died: {exc!r}",
+                               "traceback": ""}
+                    if out["status"] == "error":
+                        failure = failure or (inst, out)
+                        continue
+                    res = InstanceResult(inst, out["status"], out["wall_s"], out["path"], out["warnings"])
+                    results[id(inst)] = res
+                    done += 1
+                    if on_event:
+                        on_event(out["status"], res, done, total)
+                    for d in dependents.get(id(inst), []):
+                        waiting[id(d)] -= 1
+                        if waiting[id(d)] == 0:
+                            ready.append(d)
+        finally:
+            ex.shutdown()
+        if failure is not None:
+            inst, out = failure
+            if out.get("usage"):
+                err = UsageError(f"{inst.label}: {out['message']}")
+                err.tb = out.get("traceback", "")  # type: ignore[attr-defined]
+                raise err
+            raise StageFailed(inst.stage.name, inst.label, out["message"], out.get("traceback", ""))
+    ordered = [results[id(i)] for i in todo if id(i) in results]
+    return RunResult(plan, ordered, time.perf_counter() - t0)

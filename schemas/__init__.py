@@ -1,0 +1,1 @@
+"""Typed artifact schemas shared by stages (Arrow schemas, see pipeline.schema)."""

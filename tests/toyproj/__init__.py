@@ -1,0 +1,1 @@
+"""A toy project used to exercise the framework (tests only)."""

@@ -1,0 +1,1 @@
+STAGES = ["toyproj.stages"]

@@ -1,0 +1,3 @@
+"""Imported by no stage: editing it must change no key."""
+
+VALUE = 1
