@@ -427,7 +427,7 @@ def baum_welch(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | No
 # --------------------------------------------------------------------------------------------
 # Evaluation: likelihood and Viterbi
 # --------------------------------------------------------------------------------------------
-def _model_arrays(model: POMDP, emission: Emission | None, k_check: bool = True):
+def _model_arrays(model: POMDP, emission: Emission | None):
     em = emission if emission is not None else DiscreteEmission(np.asarray(model.E, dtype=float))
     return np.ascontiguousarray(model.T, dtype=float), np.asarray(model.pi, dtype=float), em
 

@@ -17,7 +17,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
 from statemerge.algorithms import belief as bel
 from statemerge.algorithms.planners import PLANNERS, Planner, goal_reward, make_planner, q_values
 from statemerge.algorithms.pomdp import POMDP
@@ -132,8 +131,9 @@ def evaluate_model(world: POMDP, goal: int, goal_percept_label: str, model: POMD
     out: dict[str, float] = {}
     for i, kind in enumerate(planners):
         pl = make_planner(kind, model, goal_obs, q=q, depth_limit=depth_limit)
-        per_start = evaluate_planner(world, goal, model, pl, seed=int(np.random.SeedSequence([seed, i]).generate_state(1)[0]),
-                                     rollouts=rollouts, gamma=gamma, max_steps=max_steps)
+        run_seed = int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
+        per_start = evaluate_planner(world, goal, model, pl, seed=run_seed, rollouts=rollouts, gamma=gamma,
+                                     max_steps=max_steps)
         out[kind] = float(per_start.mean())
     return out
 
@@ -210,7 +210,8 @@ class CellStats:
     better: bool
 
 
-def cell_stats(rewards: np.ndarray, random_rewards: np.ndarray, z_crit: float = 1.959963984540054) -> CellStats:
+def cell_stats(rewards: np.ndarray, random_rewards: np.ndarray,
+               z_crit: float = 1.959963984540054) -> CellStats:
     """CellStats of trial ``rewards`` (n1,) against the random baseline's samples ``random_rewards`` (n2,)."""
     from scipy import stats
 

@@ -99,41 +99,61 @@ def _filter_band(offs, bandT, Et, b0, obs, act, starts, lengths, pad_lo, pad_hi,
                  states, resets, beliefs, store, final):  # pragma: no cover - numba
     """Banded forward filter. ``bandT[a, d, j] = P(j | j - offs[d], a)`` (indexed by target).
 
-    The belief lives unnormalised in ``ext[pad_lo: pad_lo + K]`` with wrap-around copies on both
-    sides, so every shifted read is a contiguous slice; the normaliser of step t is folded into
-    step t+1's update, so each step makes D + 1 vectorisable passes over K values.
+    The belief lives unnormalised in ``X[buf, pad_lo: pad_lo + K]`` with wrap-around copies on
+    both sides, so every shifted read is a contiguous slice (which LLVM vectorises); two buffers
+    alternate.  The normaliser of step t is folded into step t+1's update.  With D <= 3 offsets
+    prediction and update are one fused pass (missing offsets are padded with zero weights by
+    the caller); otherwise D + 1 passes.  Then one branch-free pass finds the argmax.
     """
     A, D, K = bandT.shape
-    ext = np.zeros(pad_lo + K + pad_hi)
+    W = pad_lo + K + pad_hi
+    X = np.zeros((2, W))
     pred = np.empty(K)
-    cur = ext[pad_lo: pad_lo + K]  # a view: the current (unnormalised) belief
     inv = 1.0
     n_resets = 0
+    buf = 0
+    cur = X[0, pad_lo: pad_lo + K]
     for e in range(starts.shape[0]):
         s0 = starts[e]
         for t in range(s0, s0 + lengths[e]):
             o = obs[t]
+            eo = Et[o]
             tot = 0.0
             mx = 0.0
+            src = X[buf]
+            buf = 1 - buf
+            dst = X[buf]
+            cur = dst[pad_lo: pad_lo + K]
             if t == s0:
                 for j in range(K):
-                    v = b0[j] * Et[o, j]
+                    v = b0[j] * eo[j]
+                    cur[j] = v
+                    tot += v
+                    mx = max(mx, v)
+            elif D == 3:
+                a = act[t - 1]
+                e0 = src[pad_lo - offs[0]: pad_lo - offs[0] + K]
+                e1 = src[pad_lo - offs[1]: pad_lo - offs[1] + K]
+                e2 = src[pad_lo - offs[2]: pad_lo - offs[2] + K]
+                w0 = bandT[a, 0]
+                w1 = bandT[a, 1]
+                w2 = bandT[a, 2]
+                for j in range(K):
+                    v = (e0[j] * w0[j] + e1[j] * w1[j] + e2[j] * w2[j]) * eo[j] * inv
                     cur[j] = v
                     tot += v
                     mx = max(mx, v)
             else:
                 a = act[t - 1]
-                # Separate contiguous views per offset let LLVM vectorise each pass.
-                bt = bandT[a, 0]
-                ed = ext[pad_lo - offs[0]: pad_lo - offs[0] + K]
+                w = bandT[a, 0]
+                ed = src[pad_lo - offs[0]: pad_lo - offs[0] + K]
                 for j in range(K):
-                    pred[j] = ed[j] * bt[j]
+                    pred[j] = ed[j] * w[j]
                 for d in range(1, D):
-                    bt = bandT[a, d]
-                    ed = ext[pad_lo - offs[d]: pad_lo - offs[d] + K]
+                    w = bandT[a, d]
+                    ed = src[pad_lo - offs[d]: pad_lo - offs[d] + K]
                     for j in range(K):
-                        pred[j] += ed[j] * bt[j]
-                eo = Et[o]
+                        pred[j] += ed[j] * w[j]
                 for j in range(K):
                     v = pred[j] * eo[j] * inv
                     cur[j] = v
@@ -158,9 +178,9 @@ def _filter_band(offs, bandT, Et, b0, obs, act, starts, lengths, pad_lo, pad_hi,
                 for j in range(K):
                     beliefs[t, j] = cur[j] * inv
             for j in range(pad_lo):
-                ext[j] = ext[K + j]
+                dst[j] = dst[K + j]
             for j in range(pad_hi):
-                ext[pad_lo + K + j] = ext[pad_lo + j]
+                dst[pad_lo + K + j] = dst[pad_lo + j]
     for j in range(K):
         final[j] = cur[j] * inv
     return n_resets
@@ -200,9 +220,15 @@ def filter_beliefs(T: Band | np.ndarray | POMDP, E: np.ndarray | None, obs: np.n
     K = band.n_states
     N = obs.shape[0]
     offs = band.offsets.astype(np.int64)
+    vals = band.values
+    if offs.size < 3:
+        # Pad to three offsets with zero weights: the fused 3-offset pass is the fast path.
+        extra = [o for o in (0, 1, -1, 2) if o not in offs][: 3 - offs.size]
+        offs = np.concatenate([offs, extra]).astype(np.int64)
+        vals = np.concatenate([vals, np.zeros((vals.shape[0], len(extra), K))], axis=1)
     s = np.arange(K)
     # Re-index by target state: bandT[a, d, j] = values[a, d, (j - off) mod K].
-    bandT = np.ascontiguousarray(np.stack([band.values[:, d, (s - o) % K] for d, o in enumerate(offs)],
+    bandT = np.ascontiguousarray(np.stack([vals[:, d, (s - o) % K] for d, o in enumerate(offs)],
                                           axis=1))
     b0 = np.full(K, 1.0 / K) if b0 is None else np.asarray(b0, dtype=float)
     pad_lo = int(max(0, offs.max()))

@@ -29,7 +29,6 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-
 from statemerge.algorithms.pomdp import POMDP
 
 __all__ = [
@@ -157,8 +156,9 @@ class Planner:
         raise ValueError(self.kind)
 
 
-def make_planner(kind: str, model: POMDP, goal_obs: int, *, q: np.ndarray | None = None, q_method: str = "qlearning",
-                 depth_limit: int = 6, seed: int = 0, gamma: float = 0.9) -> Planner:
+def make_planner(kind: str, model: POMDP, goal_obs: int, *, q: np.ndarray | None = None,
+                 q_method: str = "qlearning", depth_limit: int = 6, seed: int = 0,
+                 gamma: float = 0.9) -> Planner:
     """Build planner ``kind`` for ``model`` with goal percept index ``goal_obs`` (-1 if the model lacks it).
 
     ``q`` may be passed to share one Q among the three MDP-based planners.

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import optimize, special
 
-__all__ = ["best_fisher", "discretize", "dobson_kappa", "fit_common", "mean_direction", "ml_kappa",
+__all__ = ["best_fisher", "discretize", "dobson_kappa", "fit_common", "fit_common_angles", "mean_direction", "ml_kappa",
            "symbol_angles", "vonmises_emissions"]
 
 #: A is clipped below 1 so that a perfectly concentrated sample gives a huge but finite kappa.
@@ -60,6 +60,12 @@ def best_fisher(kappa: float, n: int) -> float:
 
 def fit_common(obs: np.ndarray, labels: np.ndarray, n_states: int, n_bins: int = 8,
                correct: bool = True, exact_kappa: bool = False) -> tuple[np.ndarray, float]:
+    """:func:`fit_common_angles` of compass symbols (angle o * 2 pi / n_bins)."""
+    return fit_common_angles(symbol_angles(obs, n_bins), labels, n_states, correct, exact_kappa)
+
+
+def fit_common_angles(theta: np.ndarray, labels: np.ndarray, n_states: int, correct: bool = True,
+                      exact_kappa: bool = False) -> tuple[np.ndarray, float]:
     """Per-state preferred directions mu (n_states,) and the common concentration kappa.
 
     ``labels[t]`` is the state of step t. mu_i is the centroid angle of state i's samples (0 for a
@@ -67,7 +73,7 @@ def fit_common(obs: np.ndarray, labels: np.ndarray, n_states: int, n_bins: int =
     mu (Dobson's approximation, or the exact ML root with ``exact_kappa``), Best-Fisher corrected
     with n = the total number of samples when ``correct``.
     """
-    th = symbol_angles(obs, n_bins)
+    th = np.asarray(theta, dtype=float)
     labels = np.asarray(labels, dtype=np.int64)
     cx = np.bincount(labels, weights=np.cos(th), minlength=n_states)
     cy = np.bincount(labels, weights=np.sin(th), minlength=n_states)

@@ -31,7 +31,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
 from statemerge.algorithms.pomdp import POMDP
 
 __all__ = [
@@ -162,8 +161,11 @@ def make_world(name: str) -> World:
 
 @dataclass(frozen=True)
 class ExplorationTrace:
-    """A random-exploration trace. ``obs`` holds percept numbers (1..P), ``act`` action indices (-1 = none),
-    ``lengths`` episode lengths (sum N), ``states`` the true state indices (ground truth: truth table only)."""
+    """A random-exploration trace.
+
+    ``obs`` holds percept numbers (1..P), ``act`` action indices (-1 = none), ``lengths`` episode lengths
+    (sum N), ``states`` the true state indices (ground truth: for the truth table only).
+    """
 
     obs: np.ndarray
     act: np.ndarray
@@ -222,7 +224,7 @@ def sample_exploration(world: World, steps: int = 200, seed: int = 0, restart: s
 
 
 class BenchmarkEnv:
-    """Closed-loop env on a World: ``reset(seed, start=None) -> percept``, ``step(action) -> (percept, done)``.
+    """Closed-loop env: ``reset(seed, start=None) -> percept``, ``step(action) -> (percept, done)``.
 
     Percepts are percept numbers (1..P); actions are indices or labels ("a1"...). ``done`` is True on entering
     the goal. The true state is kept private (``_state``) for the evaluator's bookkeeping only.

@@ -175,6 +175,8 @@ class McapLogWriter:
         """Log ``msg`` (a dict; nested dicts for ROS 2 sub-messages) on ``topic`` at ``t_ns`` (int ns)."""
         cid, (kind, encoder, has_header) = self._channels[topic]
         t = int(t_ns)
+        if t < 0:
+            raise ValueError(f"topic '{topic}': log time must be >= 0 ns (an unsigned MCAP field), got {t}")
         if kind == "cdr":
             if has_header and "header" not in msg:
                 msg = {**msg, "header": {"stamp": {"sec": t // 1_000_000_000, "nanosec": t % 1_000_000_000},

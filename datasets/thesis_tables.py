@@ -19,7 +19,9 @@ __all__ = ["COLUMNS", "TABLE_LEARNER", "TABLE_TITLES", "THESIS_TABLES", "thesis_
 COLUMNS: tuple[str, ...] = ("AP", "MLS", "Voting", "QMDP", "Avg", "Random")
 
 #: which learner each table reports
-TABLE_LEARNER: dict[str, str] = {"5.1": "sga", "5.2": "baum_welch", "5.3": "bfmm", "5.4": "smtc", "5.5": "true"}
+TABLE_LEARNER: dict[str, str] = {
+    "5.1": "sga", "5.2": "baum_welch", "5.3": "bfmm", "5.4": "smtc", "5.5": "true",
+}
 
 TABLE_TITLES: dict[str, str] = {
     "5.1": "Steepest gradient ascent in the log-likelihood of observations",

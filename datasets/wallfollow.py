@@ -82,6 +82,7 @@ class World:
     name: str
     vertices: tuple[tuple[float, float], ...]
     field_seed: int = 0
+    field_sources_per_m: float = 1.0   # density of distortion sources ("metal") along the walls
 
     def array(self) -> np.ndarray:
         v = np.asarray(self.vertices, dtype=float)
@@ -103,7 +104,8 @@ def world_from_dict(d: dict | World | str) -> World:
     verts = tuple((float(x), float(y)) for x, y in d["vertices"])
     if len(verts) < 3:
         raise ValueError("world polygon needs at least 3 vertices")
-    return World(str(d.get("name", "world")), verts, int(d.get("field_seed", 0)))
+    return World(str(d.get("name", "world")), verts, int(d.get("field_seed", 0)),
+                 float(d.get("field_sources_per_m", 1.0)))
 
 
 # Two office-like rooms (corridor walls closed off with cardboard, as in Figs. 6.3 and 6.9):
@@ -254,10 +256,11 @@ def _point_at_arc(contour: np.ndarray, s: float) -> tuple[np.ndarray, float]:
 class _Field:
     """Stationary smooth compass distortion (deg) over the room: Gaussian bumps near the walls."""
 
-    def __init__(self, poly: np.ndarray, seed: int, amplitude_deg: float, n_sources: int = 14):
+    def __init__(self, poly: np.ndarray, seed: int, amplitude_deg: float, sources_per_m: float = 1.0):
         rng = np.random.default_rng(seed)
         a, b = _edges(poly)
         seg = np.linalg.norm(b - a, axis=1)
+        n_sources = max(1, int(round(sources_per_m * seg.sum())))
         # "metal near walls": sources on the walls, uniformly along the perimeter
         k = rng.choice(len(seg), size=n_sources, p=seg / seg.sum())
         t = rng.uniform(0, 1, n_sources)
@@ -308,7 +311,8 @@ class WallFollowEnv:
         self.contour_offset = d_w_cm / 100.0 + self.robot.axle / 2.0
         self.contour = reference_contour(self.poly, self.contour_offset)
         _, self.perimeter = project_arc(self.contour[:1], self.contour)
-        self.field = _Field(self.poly, self.world.field_seed, self.robot.compass_distortion_deg)
+        self.field = _Field(self.poly, self.world.field_seed, self.robot.compass_distortion_deg,
+                            self.world.field_sources_per_m)
         self._rng = np.random.default_rng(0)
         self._s = _State(0.0, 0.0, 0.0)
         self._reading: Reading | None = None
@@ -353,6 +357,12 @@ class WallFollowEnv:
         self._s = _State(float(p[0]), float(p[1]), heading)
         self._reading = self._sense()
         return self._reading, self._truth()
+
+    def place(self, x: float, y: float, theta: float) -> Reading:
+        """Put the robot at a pose (m, rad) and take a reading there (used by tests and demos)."""
+        self._s = _State(float(x), float(y), float(theta))
+        self._reading = self._sense()
+        return self._reading
 
     def step(self, command: str | None = None) -> tuple[str, Reading, dict]:
         """Decide (WALLFOLLOW unless given), drive one control period, sense.
@@ -465,11 +475,11 @@ def simulate(world: World | dict | str = "office5", n_steps: int = 2000, seed: i
         comp[t] = rd.compass
         fdeg[t] = rd.field_deg
         pose[t] = (tr["x_m"], tr["y_m"], tr["theta_rad"], tr["arc_m"])
-        if t + 1 < n_steps or True:
-            c, rd, tr = env.step()
-            cmd[t] = COMMANDS.index(c)
-            if t + 1 < n_steps:
-                bumped[t + 1] = tr["bumped"]
+        # the command decided on this step's readings; the last step's move is simulated but unused
+        c, rd, tr = env.step()
+        cmd[t] = COMMANDS.index(c)
+        if t + 1 < n_steps:
+            bumped[t + 1] = tr["bumped"]
     dt = env.speed.dt
     t_ns = (np.arange(n_steps, dtype=np.int64) * int(round(dt * 1e9)))
     res = SimResult(env.world.name, env.speed.name, dt, env.perimeter, t_ns, ir, comp, fdeg, cmd,

@@ -18,7 +18,20 @@ from statemerge.pipeline.errors import (
 )
 from statemerge.pipeline.params import Param
 from statemerge.pipeline.schema import TableSchema
-from statemerge.pipeline.stage import FILE, MCAP, REGISTRY, Figure, Input, Item, Json, Mcap, StageDef, Table, Text, stage
+from statemerge.pipeline.stage import (
+    FILE,
+    MCAP,
+    REGISTRY,
+    Figure,
+    Input,
+    Item,
+    Json,
+    Mcap,
+    StageDef,
+    Table,
+    Text,
+    stage,
+)
 
 __all__ = [
     "stage", "Param", "Input", "Item", "Table", "Mcap", "Figure", "Json", "Text", "MCAP", "FILE", "TableSchema",

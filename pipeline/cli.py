@@ -14,7 +14,6 @@ import traceback
 from typing import Any
 
 import click
-
 from statemerge.pipeline.config import Config, Instance, Plan, build_plan, load_config
 from statemerge.pipeline.errors import ConfigError, StageFailed, StatemergeError, UsageError
 from statemerge.pipeline.execute import load_registry
@@ -235,7 +234,7 @@ def show(obj: Ctx, ref: str, n_rows: int, as_json: bool) -> None:
     import pyarrow.parquet as pq
 
     try:
-        obj.cfg  # loads the registry, for schema summaries
+        _ = obj.cfg  # loads the registry, for schema summaries
     except ConfigError:
         pass
     arts = _resolve_ref(obj, ref)
@@ -278,7 +277,8 @@ def show(obj: Ctx, ref: str, n_rows: int, as_json: bool) -> None:
         for line in d["lineage"]:
             click.echo("  " + line)
         for out, f in m["files"].items():
-            click.echo(f"output {out}: {f['name']} ({f['bytes']} bytes{', %s rows' % f['rows'] if 'rows' in f else ''})")
+            rows = f", {f['rows']} rows" if "rows" in f else ""
+            click.echo(f"output {out}: {f['name']} ({f['bytes']} bytes{rows})")
             t = d["tables"].get(out)
             if t is None:
                 continue
@@ -372,7 +372,7 @@ def sources(obj: Ctx, as_json: bool) -> None:
 @click.pass_obj
 def stages(obj: Ctx, as_json: bool) -> None:
     """List every registered stage with its inputs, outputs and params."""
-    obj.cfg
+    _ = obj.cfg  # loads the registry
     if as_json:
         _echo_json([REGISTRY[n].describe() for n in sorted(REGISTRY)])
         return

@@ -25,7 +25,8 @@ from statemerge.pipeline.errors import ConfigError, ParamError
 from statemerge.pipeline.params import canonical_json
 from statemerge.pipeline.stage import FILE, MCAP, FileKind, StageDef, get_stage
 
-__all__ = ["Config", "load_config", "Plan", "Instance", "Binding", "build_plan", "parse_override", "CONFIG_ENV"]
+__all__ = ["Config", "load_config", "Plan", "Instance", "Binding", "build_plan", "parse_override", "CONFIG_ENV",
+           "instance_key", "stage_code_version"]
 
 CONFIG_ENV = "STATEMERGE_CONFIG"
 _NODE_FIELDS = {"stage", "params", "inputs", "over", "description"}
@@ -127,7 +128,8 @@ def _check_experiment(cfg: Config, name: str, exp: Any) -> None:
         raise ConfigError(f"{where} must be a table")
     unknown = set(exp) - _EXP_FIELDS
     if unknown:
-        raise ConfigError(f"{where}: unknown field '{sorted(unknown)[0]}' (allowed: {', '.join(sorted(_EXP_FIELDS))})")
+        allowed = ", ".join(sorted(_EXP_FIELDS))
+        raise ConfigError(f"{where}: unknown field '{sorted(unknown)[0]}' (allowed: {allowed})")
     nodes = exp.get("nodes")
     if not isinstance(nodes, Mapping) or not nodes:
         raise ConfigError(f"{where}.nodes: expected a table of nodes, found {type(nodes).__name__}")
@@ -344,6 +346,17 @@ def _compatible(slot_type: Any, out_type_name: str) -> bool:
     return slot_type.name == out_type_name
 
 
+def instance_key(stage: str, code: str, params: Mapping[str, Any], inputs: Mapping[str, Binding | None]) -> str:
+    """The cache key: hash of (stage, code version, canonical params, input keys)."""
+    return hashlib.sha256(canonical_json({
+        "format": STORE_FORMAT,
+        "stage": stage,
+        "code": code,
+        "params": params,
+        "inputs": {s: (b.keys() if b is not None else None) for s, b in inputs.items()},
+    }).encode()).hexdigest()
+
+
 def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> Plan:
     """Expand an experiment into keyed instances (validating every param first)."""
     if experiment not in cfg.experiments:
@@ -513,13 +526,7 @@ def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> P
                                  if all(c[a] == coords[a] for a in shared))
                     inputs[slot] = Binding(refs=refs, many=many)
             inst = Instance(node=n, stage=sd, coords=coords, params=params, inputs=inputs, code_version=cv)
-            inst.key = hashlib.sha256(canonical_json({
-                "format": STORE_FORMAT,
-                "stage": sd.name,
-                "code": cv,
-                "params": params,
-                "inputs": {s: (b.keys() if b is not None else None) for s, b in inputs.items()},
-            }).encode()).hexdigest()
+            inst.key = instance_key(sd.name, cv, params, inputs)
             index[n].append((coords, inst))
             plan.nodes[n].append(inst)
             plan.instances.append(inst)

@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import pyarrow as pa
-
 from statemerge.pipeline.errors import SchemaError
 
 __all__ = ["TableSchema", "validate_table"]

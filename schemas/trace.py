@@ -14,9 +14,60 @@ Columns:
 
 from __future__ import annotations
 
-import pyarrow as pa
+from typing import Any
 
+import pyarrow as pa
+import pyarrow.compute as pc
 from statemerge.pipeline.schema import TableSchema
+
+_REQUIRED = ("episode", "step", "t_ns", "action", "obs", "reward")
+
+
+def summarize_trace(table: Any) -> dict[str, Any]:
+    """What ``pipeline show`` prints for a trace: step and episode counts, time span, action
+    histogram, observation summary (symbol histogram; min/mean/max of continuous columns), rewards.
+    (The topics mapped are in the ingest artifact's report/manifest meta.)"""
+    if not isinstance(table, pa.Table):
+        table = table.to_arrow()
+    n = table.num_rows
+    out: dict[str, Any] = {"steps": n}
+    if n == 0:
+        out["episodes"] = 0
+        return out
+    ep = table.column("episode")
+    out["episodes"] = len(pc.unique(ep))
+    lengths = pc.value_counts(ep).field("counts")
+    out["episode_length"] = {"min": pc.min(lengths).as_py(), "max": pc.max(lengths).as_py(),
+                             "mean": round(pc.mean(lengths).as_py(), 3)}
+    t = table.column("t_ns")
+    t0, t1 = pc.min(t).as_py(), pc.max(t).as_py()
+    out["time_span_s"] = {"start": t0 / 1e9, "end": t1 / 1e9, "duration": (t1 - t0) / 1e9}
+
+    def hist(col: pa.ChunkedArray) -> dict[str, int]:
+        vc = pc.value_counts(col)
+        pairs = sorted(zip(vc.field("values").to_pylist(), vc.field("counts").to_pylist()),
+                       key=lambda p: (p[0] is None, p[0] if p[0] is not None else 0))
+        return {("null" if v is None else str(v)): int(c) for v, c in pairs}
+
+    out["actions"] = hist(table.column("action").cast(pa.string()))
+    obs = table.column("obs")
+    if obs.null_count < n:
+        out["obs_symbols"] = len(pc.unique(obs.drop_null()))
+        h = hist(obs)
+        out["obs"] = h if len(h) <= 32 else {"(histogram)": f"{len(h)} symbols"}
+    cont = {}
+    for name in table.column_names:
+        if name in _REQUIRED:
+            continue
+        c = table.column(name)
+        cont[name] = {"min": pc.min(c).as_py(), "mean": pc.mean(c).as_py(), "max": pc.max(c).as_py()}
+    if cont:
+        out["continuous"] = cont
+    r = table.column("reward")
+    if r.null_count < n:
+        out["reward"] = {"steps_with_reward": n - r.null_count, "sum": pc.sum(r).as_py()}
+    return out
+
 
 TRACE = TableSchema(
     name="trace",
@@ -30,6 +81,7 @@ TRACE = TableSchema(
     ),
     extra=pa.float64(),
     doc="Observable trace, one row per control step.",
+    summary=summarize_trace,
 )
 
 TRUTH = TableSchema(

@@ -8,4 +8,5 @@ registers them.
 """
 
 STAGES = [
+    "statemerge.stages.ingest",
 ]

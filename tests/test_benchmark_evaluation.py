@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-
 from statemerge.algorithms.evaluation import (
     cell_stats,
     evaluate_model,
@@ -81,7 +80,8 @@ def test_learned_model_with_other_labels_and_state_order():
     m = POMDP(T=T, E=E, pi=w.model.pi[perm], action_labels=list(w.model.action_labels),
               obs_labels=[w.model.obs_labels[i] for i in operm])
     assert np.array_equal(inv[perm], np.arange(w.n_states))
-    got = evaluate_model(w.model, w.goal, str(w.goal_percept), m, planners=("QMDP",), q_method="value_iteration")
+    got = evaluate_model(w.model, w.goal, str(w.goal_percept), m, planners=("QMDP",),
+                         q_method="value_iteration")
     assert got["QMDP"] == pytest.approx(thesis_value("5.5", "harder8_al", "QMDP"), abs=0.005)
     # a model that knows none of the percepts has no goal: Q = 0, so a1 (lowest) always; in Harder 8 that
     # only reaches the goal from state 7 (and the goal start earns 1)
@@ -101,7 +101,8 @@ def test_z_statistic_and_cell_stats():
     # thesis formula by hand: n1 = 5, n2 = 55
     mu, s, mu_r, s_r = 0.33, 0.07, 0.269, 0.056
     sp = math.sqrt((4 * s * s + 54 * s_r * s_r) / 59)
-    assert z_statistic(mu, s, 5, mu_r, s_r, 55) == pytest.approx((mu - mu_r) / (sp * math.sqrt(1 / 5 + 1 / 55)))
+    expected = (mu - mu_r) / (sp * math.sqrt(1 / 5 + 1 / 55))
+    assert z_statistic(mu, s, 5, mu_r, s_r, 55) == pytest.approx(expected)
     assert z_statistic(0.5, 0, 10, 0.5, 0, 10) == 0.0
     assert z_statistic(0.6, 0, 10, 0.5, 0, 10) == math.inf
     cs = cell_stats(np.array([0.8, 0.9, 0.85, 0.9]), np.array([0.5, 0.52, 0.48, 0.5, 0.51]))

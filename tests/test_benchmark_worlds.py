@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 from statemerge.algorithms.pomdp import transitions
 from statemerge.datasets.benchmark_worlds import (
     WORLD_NAMES,

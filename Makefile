@@ -1,0 +1,35 @@
+# statemerge: `make all` sets up a venv and runs every bundled experiment; `make test` runs the tests.
+PY ?= python3.11
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+EXPERIMENTS ?= $(shell $(BIN)/python -c "import tomllib,glob;print(' '.join(n for f in sorted(glob.glob('experiments/*.toml')) for n in tomllib.load(open(f,'rb')).get('experiments',{}) if not n.startswith('smoke')))" 2>/dev/null)
+
+.PHONY: all install test lint bench clean experiments
+
+all: install
+	@for e in $(EXPERIMENTS); do echo "== pipeline run $$e"; $(BIN)/pipeline run $$e || exit $$?; done
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PY) -m venv $(VENV) || python3 -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e ".[test,dev,bench]"
+	@touch $(STAMP)
+
+install: $(STAMP)
+
+test: install
+	$(BIN)/python -m pytest -n 2 --dist loadfile tests
+
+lint: install
+	$(BIN)/ruff check .
+	$(BIN)/python tools/check_layers.py
+
+bench: install
+	$(BIN)/python -m bench.run_all
+
+experiments: install
+	@echo $(EXPERIMENTS)
+
+clean:
+	rm -rf artifacts .pytest_cache

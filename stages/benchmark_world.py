@@ -1,0 +1,53 @@
+"""Source stage: a random-exploration trace of one of the 14 benchmark worlds, logged as MCAP.
+
+The log uses the shared writer's discrete-trace conventions (datasets/mcap_writer.py: /episode,
+/percept with the percept number 1..P as ``symbol``, /action with the label "a1"..; a null label on the
+goal step that ends an episode) and is read back by ``ingest`` with ``mapping = "@sources.benchmark"``.
+The true state of every step goes only to the separate ``truth`` table (schema TRUTH, 0-based index).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+
+from statemerge.datasets.benchmark_worlds import WORLD_NAMES, make_world, sample_exploration
+from statemerge.datasets.mcap_writer import discrete_trace_mcap
+from statemerge.pipeline import Mcap, Param, Table, stage
+from statemerge.schemas.trace import TRUTH
+
+
+def trace_tables(world: str, steps: int, seed: int, restart: str, period_ms: int):
+    """(episode, step, t_ns, action labels, obs, state) arrays of one exploration trace."""
+    w = make_world(world)
+    tr = sample_exploration(w, steps=steps, seed=seed, restart=restart)
+    episode = np.repeat(np.arange(len(tr.lengths), dtype=np.int32), tr.lengths)
+    starts = np.concatenate([[0], np.cumsum(tr.lengths)[:-1]])
+    step = (np.arange(len(tr.obs)) - np.repeat(starts, tr.lengths)).astype(np.int32)
+    t_ns = np.arange(len(tr.obs), dtype=np.int64) * int(period_ms) * 1_000_000
+    labels = [None if a < 0 else w.model.action_labels[int(a)] for a in tr.act]
+    return episode, step, t_ns, labels, tr.obs.astype(np.int32), tr.states.astype(np.int32)
+
+
+@stage(
+    name="benchmark_world",
+    kind="source",
+    params=[
+        Param("world", str, default="easy4_na", choices=WORLD_NAMES, doc="benchmark world (thesis 5.3)"),
+        Param("steps", int, default=200, ge=1, doc="steps logged (thesis: 200)"),
+        Param("seed", int, default=0, ge=0),
+        Param("restart", str, default="nongoal", choices=("nongoal", "uniform"),
+              doc="where an episode starts after the goal: a uniformly random non-goal state, or any state"),
+        Param("period_ms", int, default=1000, ge=1, doc="control period of the log, ms"),
+    ],
+    outputs={"log": Mcap(), "truth": Table(TRUTH)},
+    example=lambda: ({}, {"world": "hard4_al", "steps": 20}),
+)
+def benchmark_world(*, world: str, steps: int, seed: int, restart: str, period_ms: int) -> dict:
+    """Random exploration of a benchmark world (uniform actions, restart after the goal) as an MCAP log."""
+    episode, step, t_ns, labels, obs, state = trace_tables(world, steps, seed, restart, period_ms)
+    log = discrete_trace_mcap(episode.tolist(), t_ns.tolist(), labels, obs.tolist(),
+                              metadata={"simulator": "benchmark_world", "world": world, "seed": str(seed),
+                                        "steps": str(steps), "restart": restart})
+    truth = pl.DataFrame({"episode": episode, "step": step, "t_ns": t_ns, "state": state})
+    return {"log": log, "truth": truth}

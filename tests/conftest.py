@@ -1,0 +1,59 @@
+"""Shared fixtures: a toy project in a temp dir, and a CLI runner."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+TESTS = Path(__file__).parent
+REPO = TESTS.parent
+if str(TESTS) not in sys.path:
+    sys.path.insert(0, str(TESTS))  # makes `toyproj` importable for in-process tests
+
+PIPELINE = [sys.executable, "-m", "statemerge.pipeline.cli"]
+
+TOY_CONFIG = """
+[pipeline]
+registry = ["toyproj.registry"]
+
+[experiments.toy]
+description = "three seeds, scaled, summed"
+axes = { seed = [0, 1, 2] }
+
+[experiments.toy.nodes.src]
+stage = "toy_source"
+params = { n = 6, seed = "${seed}" }
+
+[experiments.toy.nodes.scale]
+stage = "toy_scale"
+params = { factor = 3 }
+
+[experiments.toy.nodes.sum]
+stage = "toy_sum"
+over = []
+inputs = { parts = "scale.counts" }
+"""
+
+
+@pytest.fixture
+def toy(tmp_path: Path) -> Path:
+    """A project dir holding a copy of tests/toyproj and a pipeline.toml."""
+    shutil.copytree(TESTS / "toyproj", tmp_path / "toyproj", ignore=shutil.ignore_patterns("__pycache__"))
+    (tmp_path / "pipeline.toml").write_text(TOY_CONFIG)
+    return tmp_path
+
+
+def run_cli(cwd: Path, *args: str, check: bool = True, env: dict | None = None,
+            timeout: float = 120) -> subprocess.CompletedProcess:
+    full_env = {**os.environ, **(env or {})}
+    full_env.pop("STATEMERGE_STORE", None)
+    full_env.pop("STATEMERGE_CONFIG", None)
+    p = subprocess.run([*PIPELINE, *args], cwd=cwd, capture_output=True, text=True, env=full_env, timeout=timeout)
+    if check and p.returncode != 0:
+        raise AssertionError(f"pipeline {' '.join(args)} exited {p.returncode}\n{p.stdout}\n{p.stderr}")
+    return p

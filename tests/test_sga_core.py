@@ -1,0 +1,71 @@
+"""SGA: projection onto the simplex, likelihood ascent, and BW vs SGA on the thesis's 4.3 HMM."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from statemerge.algorithms.baum_welch import baum_welch
+from statemerge.algorithms.pomdp import POMDP
+from statemerge.algorithms.sga import project_simplex, sga
+
+
+def test_projection_known_answers():
+    P = project_simplex(np.array([[0.5, 0.6, -0.1], [2.0, 0.0, 0.0], [0.2, 0.3, 0.5], [1.0, 1.0, 1.0]]))
+    np.testing.assert_allclose(P, [[0.45, 0.55, 0.0], [1, 0, 0], [0.2, 0.3, 0.5], [1 / 3, 1 / 3, 1 / 3]])
+
+
+def test_projection_is_nearest_simplex_point():
+    rng = np.random.default_rng(0)
+    V = rng.normal(size=(50, 5))
+    P = project_simplex(V)
+    assert np.all(P >= 0)
+    np.testing.assert_allclose(P.sum(axis=1), 1.0, atol=1e-12)
+    # No random simplex point is closer than the projection.
+    Q = rng.dirichlet(np.ones(5), size=(2000,))
+    for v, p in zip(V[:10], P[:10]):
+        assert np.linalg.norm(v - p) <= np.min(np.linalg.norm(Q - v, axis=1)) + 1e-12
+
+
+def _hmm_trace(rng, n, p_switch=0.99, p_obs=0.99):
+    """The two-state HMM of thesis 4.3, sampled logically."""
+    s = rng.integers(2)
+    obs = np.empty(n, dtype=np.int64)
+    for t in range(n):
+        obs[t] = s if rng.random() < p_obs else 1 - s
+        if rng.random() < p_switch:
+            s = 1 - s
+    return obs
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_sga_increases_likelihood_and_stays_on_simplex(seed):
+    rng = np.random.default_rng(seed)
+    obs = rng.integers(0, 3, 300)
+    act = rng.integers(0, 2, 300)
+    act[99] = -1
+    res = sga(obs, act, [100, 200], 3, eta=0.05, max_iter=40, tol=0.0, seed=seed)
+    h = res.history
+    assert np.all(np.diff(h) > 0)
+    assert h[-1] > h[0] + 1.0
+    m = res.model
+    assert np.all(m.T >= 0) and np.all(m.E >= 0) and np.all(m.pi >= 0)
+    np.testing.assert_allclose(m.T.sum(axis=2), 1.0, atol=1e-12)
+    np.testing.assert_allclose(m.E.sum(axis=1), 1.0, atol=1e-12)
+    assert m.pi.sum() == pytest.approx(1.0, abs=1e-12)
+
+
+def test_bw_beats_sga_on_thesis_hmm_same_init():
+    """4.3: true emissions given and fixed, transitions learned from the same initial values."""
+    rng = np.random.default_rng(4)
+    obs = _hmm_trace(rng, 500)
+    E = np.array([[0.99, 0.01], [0.01, 0.99]])
+    init = POMDP(T=np.array([[[0.6, 0.4], [0.3, 0.7]]]), E=E, pi=np.array([0.5, 0.5]))
+    kw = dict(init=init, fit_emissions=False, fit_pi=False, max_iter=10, tol=0.0)
+    bw = baum_welch(obs, None, None, 2, **kw)
+    sg = sga(obs, None, None, 2, eta=0.05, **kw)
+    assert bw.history[0] == pytest.approx(sg.history[0], rel=1e-12)  # same start
+    assert bw.history[-1] > sg.history[-1]
+    np.testing.assert_array_equal(sg.model.E, E)
+    # BW recovers the near-deterministic switching of the true HMM (0.99).
+    assert bw.model.T[0, 0, 1] > 0.95 and bw.model.T[0, 1, 0] > 0.95
