@@ -5,7 +5,9 @@ Angles are in radians; a compass symbol o (0..n_bins-1) stands for the angle o *
 
 * preferred direction mu: the angle of the centroid of the unit vectors (atan2(ybar, xbar));
 * kappa: the ML equation I1(k)/I0(k) = A, A = the centroid length; approximated by Dobson's formula
-  (1.28 - 0.53 A^2) tan(pi A / 2) (within 3.52 % of the ML estimate), optionally corrected by
+  (1.28 - 0.53 A^2) tan(pi A / 2) (within 3.52 % of the ML estimate as the thesis quotes; we measure
+  that this holds for A <= 0.988, i.e. kappa <~ 40, and the error reaches 4.4 % at A = 0.999 -- the
+  exact root is available as ``exact_kappa``), optionally corrected by
   Best and Fisher's factor (n-1)^3 / (n^3 + n), both as written in the thesis;
 * a common kappa for all states from the residuals rotated by each state's own mu.
 """

@@ -213,11 +213,9 @@ def _describe_head(head: bytes) -> str:
         return "it looks like a gzip file"
     if head.startswith((b"{", b"[")):
         return "it looks like JSON text"
-    try:
-        head.decode("ascii")
+    if head and all(32 <= b < 127 or b in (9, 10, 13) for b in head):
         return "it looks like text"
-    except UnicodeDecodeError:
-        return "garbage bytes"
+    return "garbage bytes"
 
 
 def _check_magic(path: Path) -> int:
@@ -225,9 +223,9 @@ def _check_magic(path: Path) -> int:
     if size == 0:
         raise EmptyMcapError(f"{path}: empty file (0 bytes), not an MCAP log")
     with open(path, "rb") as f:
-        head = f.read(8)
-    if head != MAGIC:
-        if MAGIC.startswith(head):
+        head = f.read(64)
+    if head[:8] != MAGIC:
+        if len(head) < 8 and MAGIC.startswith(head):
             raise TruncatedMcapError(f"{path}: truncated MCAP: the file is {size} bytes and ends "
                                      f"inside the 8-byte magic at byte offset 0")
         raise NotMcapError(f"{path}: not an MCAP file: the first bytes {head[:8]!r} at byte offset 0 are "
@@ -245,6 +243,10 @@ def _diagnose(path: Path, offset: int, size: int, exc: BaseException, after_foot
     with open(path, "rb") as f:
         f.seek(offset)
         hdr = f.read(9)
+    if not hdr:
+        return Damage(str(path), offset, "truncated",
+                      f"truncated MCAP: the file ends at byte offset {size} after a complete record, without "
+                      f"the data end, summary and footer", lost)
     if len(hdr) < 9:
         return Damage(str(path), offset, "truncated",
                       f"truncated MCAP: the file ends at byte offset {size}, inside the record header "

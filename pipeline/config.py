@@ -139,7 +139,8 @@ def _check_experiment(cfg: Config, name: str, exp: Any) -> None:
             raise ConfigError(f"{nwhere} must be a table")
         bad = set(node) - _NODE_FIELDS
         if bad:
-            raise ConfigError(f"{nwhere}: unknown field '{sorted(bad)[0]}' (allowed: {', '.join(sorted(_NODE_FIELDS))})")
+            allowed = ", ".join(sorted(_NODE_FIELDS))
+            raise ConfigError(f"{nwhere}: unknown field '{sorted(bad)[0]}' (allowed: {allowed})")
         if not isinstance(node.get("stage"), str):
             raise ConfigError(f"{nwhere}.stage: expected a stage name (string), found {node.get('stage')!r}")
         for fld, typ in (("params", Mapping), ("inputs", Mapping), ("over", list)):

@@ -36,14 +36,14 @@ def benchmark_true_model(*, world: str) -> dict:
 @stage(
     name="true_model_baseline",
     kind="evaluation",
-    params=[*PARAMS, Param("trials", int, default=10, ge=1, doc="trials (seeds seed..seed+trials-1)")],
+    params=[*(p for p in PARAMS if p.name != "trial"),
+            Param("trials", int, default=10, ge=1, doc="trials (seeds seed..seed+trials-1)")],
     outputs={"rows": Table(ROWS)},
     example=lambda: ({}, {"world": "hard4_al", "trials": 2}),
 )
-def true_model_baseline(*, world: str, trial: int, planners: list, q_method: str, depth_limit: int, seed: int,
+def true_model_baseline(*, world: str, planners: list, q_method: str, depth_limit: int, seed: int,
                         rollouts: int, trials: int) -> dict:
-    """The four planners with the true POMDP (thesis Table 5.5); ``trial`` is ignored (rows 0..trials-1)."""
-    del trial
+    """The four planners with the true POMDP (thesis Table 5.5), as rows of trials 0..trials-1."""
     m = make_world(world).model
     parts = [score_models([("true", m)], world=world, trial=k, planners=planners, q_method=q_method,
                           depth_limit=depth_limit, seed=seed + k, rollouts=rollouts) for k in range(trials)]

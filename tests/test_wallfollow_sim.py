@@ -52,7 +52,7 @@ def test_reference_contour_square_and_protrusion():
     L_room = np.array([(0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)], float)
     c = reference_contour(L_room, 0.2, arc_step=0.001)
     _, perim = project_arc(c[:1], c)
-    straight = (1.6 + 0.8 + 0.8 + 0.8 + 0.8 + 1.6) - 0.0  # offset edges between mitres / arc ends
+    straight = 1.6 + 0.6 + 0.8 + 0.8 + 0.6 + 1.6  # offset edges between mitres / arc ends
     assert perim == pytest.approx(straight + 0.5 * math.pi * 0.2, abs=1e-4)
 
 

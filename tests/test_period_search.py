@@ -1,0 +1,101 @@
+"""Period search: circular distance, direction counter, bounds, D(l), exact recovery with noise."""
+
+import time
+
+import numpy as np
+import pytest
+
+from statemerge.algorithms.period import (
+    circular_distance, direction_change_count, mismatch, period_bounds, period_search,
+)
+
+
+def test_circular_distance():
+    assert circular_distance(0, 7) == 1
+    assert circular_distance(7, 0) == 1
+    assert circular_distance(0, 4) == 4
+    assert circular_distance(1, 6) == 3
+    assert circular_distance(3, 3) == 0
+    a, b = np.meshgrid(np.arange(8), np.arange(8))
+    d = circular_distance(a, b)
+    assert d.max() == 4 and np.array_equal(d, d.T)
+    assert np.array_equal(circular_distance(np.array([2, 2]), np.array([6, 5])), [4, 3])
+
+
+def test_direction_change_counter():
+    ccw_loop = [0, 7, 6, 5, 4, 3, 2, 1, 0]        # N -> NW -> W ...: counter-clockwise
+    assert direction_change_count(ccw_loop) == 8
+    assert direction_change_count(ccw_loop[::-1]) == -8
+    assert direction_change_count([0, 0, 0, 7, 7, 0, 7]) == 1   # a flicker cancels out
+    assert direction_change_count([0, 6]) == 2                  # a two-bin jump counts two changes
+    assert direction_change_count([0, 4]) == 0                  # half a turn is ambiguous
+
+
+def test_bounds_thesis_example():
+    # 6.6: C = 28 over N = 1500 -> n = 3, L in [375, 500]: 126 candidate periods
+    n, lo, hi = period_bounds(1500, 28)
+    assert (n, lo, hi) == (3, 375, 500)
+    assert hi - lo + 1 == 126
+    with pytest.raises(ValueError):
+        period_bounds(1500, 12)
+
+
+def _brute(o, l, n):
+    tot = 0
+    for k in range(l):
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                tot += circular_distance(o[i * l + k], o[j * l + k])
+    return tot / (n * (n - 1) * l)
+
+
+@pytest.mark.parametrize("n", [3, 9])   # 9 loops uses the count-based branch
+def test_mismatch_matches_algorithm3_loops(n):
+    rng = np.random.default_rng(0)
+    o = rng.integers(0, 8, size=n * 13 + 5)
+    lags = np.arange(8, 14)
+    D = mismatch(o, lags, n)
+    assert np.allclose(D, [_brute(o, l, n) for l in lags], rtol=0, atol=1e-12)
+
+
+def _synthetic(period, n_steps, rng, noise=0.05):
+    """A compass-like loop: CCW runs of directions with random lengths, repeated, with symbol noise."""
+    runs = rng.integers(10, 50, size=200)
+    base = []
+    d = 0
+    while len(base) < period:
+        base += [d] * int(runs[len(base) % 200])
+        d = (d - 1) % 8 if rng.random() < 0.8 else (d + 1) % 8
+    base = np.array(base[:period])
+    o = np.resize(base, n_steps)
+    flip = rng.random(n_steps) < noise
+    o[flip] = (o[flip] + rng.choice([-1, 1], flip.sum())) % 8
+    return o
+
+
+@pytest.mark.parametrize("period, seed", [(437, 0), (424, 1), (547, 2)])
+def test_period_recovered_exactly_with_noise(period, seed):
+    rng = np.random.default_rng(seed)
+    o = _synthetic(period, int(3.5 * period), rng)
+    res = period_search(o, l_min=int(3.5 * period) // 4, l_max=int(3.5 * period) // 3, n_loops=3)
+    assert res.period == period
+    assert res.D.min() < 0.5 * np.median(res.D)
+
+
+def test_period_search_uses_counter_bounds():
+    rng = np.random.default_rng(5)
+    o = _synthetic(430, 1500, rng)
+    res = period_search(o)
+    assert res.n_loops == abs(res.count) // 8
+    assert res.l_min <= res.period <= res.l_max
+    assert len(res.lags) == len(res.D) == res.l_max - res.l_min + 1
+
+
+def test_period_search_is_fast_on_1500():
+    rng = np.random.default_rng(6)
+    o = _synthetic(424, 1500, rng)
+    period_search(o, l_min=375, l_max=500, n_loops=3)   # warm-up
+    t0 = time.perf_counter()
+    res = period_search(o, l_min=375, l_max=500, n_loops=3)
+    assert res.period == 424
+    assert time.perf_counter() - t0 < 0.5   # the bench checks the 50 ms target; this is a loose guard

@@ -1,0 +1,126 @@
+"""Unit tests of the framework pieces: params, schemas, store, code versions, plan expansion, layers."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import polars as pl
+import pyarrow as pa
+import pytest
+
+from statemerge.pipeline import ConfigError, Param, ParamError, SchemaError, TableSchema
+from statemerge.pipeline.codeversion import module_closure
+from statemerge.pipeline.config import build_plan, load_config, parse_override
+from statemerge.pipeline.params import validate_params
+from statemerge.pipeline.schema import validate_table
+from statemerge.pipeline.store import ArtifactStore
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_param_errors_name_stage_param_constraint_value() -> None:
+    ps = [Param("k", int, default=3, ge=1), Param("mode", str, default="a", choices=("a", "b")),
+          Param("rate", float, default=0.5, gt=0.0, le=1.0)]
+    assert validate_params("s", ps, {}) == {"k": 3, "mode": "a", "rate": 0.5}
+    assert validate_params("s", ps, {"rate": 1})["rate"] == 1.0  # ints widen to float
+    with pytest.raises(ParamError, match=r"stage 's': parameter 'k' must be int >= 1, got 0"):
+        validate_params("s", ps, {"k": 0})
+    with pytest.raises(ParamError, match=r"parameter 'k' must be int >= 1, got True"):
+        validate_params("s", ps, {"k": True})  # bools are not ints
+    with pytest.raises(ParamError, match=r"parameter 'mode' must be one of \['a', 'b'\], got 'c'"):
+        validate_params("s", ps, {"mode": "c"})
+    with pytest.raises(ParamError, match=r"parameter 'rate' must be float > 0.0 <= 1.0, got 1.5"):
+        validate_params("s", ps, {"rate": 1.5})
+    with pytest.raises(ParamError, match=r"unknown parameter 'kk' \(allowed: k, mode, rate\)"):
+        validate_params("s", ps, {"kk": 1})
+
+
+def test_param_check_hook() -> None:
+    def needs_topic(v: dict) -> dict:
+        if "topic" not in v:
+            raise ValueError("field 'topic' is required")
+        return v
+
+    p = [Param("mapping", dict, default={"topic": "/a"}, check=needs_topic)]
+    with pytest.raises(ParamError, match=r"parameter 'mapping': field 'topic' is required"):
+        validate_params("ingest", p, {"mapping": {}})
+
+
+def test_override_parsing() -> None:
+    assert parse_override("smtc.k=5") == ("smtc", "k", 5)
+    assert parse_override("smtc.variant=cb") == ("smtc", "variant", "cb")
+    assert parse_override("axes.trial=[0, 1]") == ("axes", "trial", [0, 1])
+    assert parse_override('a.b="x y"') == ("a", "b", "x y")
+    with pytest.raises(ConfigError, match="NODE.PARAM=VALUE"):
+        parse_override("nodot=1")
+
+
+def test_validate_table_casts_and_rejects() -> None:
+    s = TableSchema("t", (pa.field("a", pa.int32(), False), pa.field("lab", pa.dictionary(pa.int32(), pa.string()))),
+                    extra=pa.float64())
+    t = validate_table(pl.DataFrame({"lab": ["x", "y"], "a": [1, 2], "z": [0.5, 1.0]}), s, "w")
+    assert t.column_names == ["a", "lab", "z"] and t.schema.field("lab").type == pa.dictionary(pa.int32(), pa.string())
+    with pytest.raises(SchemaError, match="requires column 'a'"):
+        validate_table(pl.DataFrame({"lab": ["x"]}), s, "w")
+    with pytest.raises(SchemaError, match="must not be null"):
+        validate_table(pa.table({"a": pa.array([None], pa.int32()), "lab": ["x"]}), s, "w")
+    strict = TableSchema("u", (pa.field("a", pa.int64()),))
+    with pytest.raises(SchemaError, match="allows no extra columns"):
+        validate_table(pl.DataFrame({"a": [1], "b": [2]}), strict, "w")
+    with pytest.raises(SchemaError, match="must be int64"):
+        validate_table(pl.DataFrame({"a": ["nope"]}), strict, "w")
+
+
+def test_store_publish_is_atomic_and_checked(tmp_path: Path) -> None:
+    store = ArtifactStore(tmp_path)
+    art = store.publish("st", "k" * 64, {"out": ("out.bin", b"hello", {})}, {"params": {}})
+    assert store.get("st", "k" * 64) is not None and store.verify(art) == []
+    (art.path / "out.bin").write_bytes(b"hell")  # truncated: size check fails -> not served
+    assert store.get("st", "k" * 64) is None
+    (art.path / "out.bin").write_bytes(b"jello")  # same size, other bytes: verify catches it
+    assert store.verify(store.get("st", "k" * 64)) == ["out: sha256 mismatch"]
+    # a dead writer's temp dir is never an artifact and is cleaned
+    (tmp_path / ".tmp" / "abc.999999.deadbeef").mkdir(parents=True)
+    assert store.clean_tmp() == 1
+
+
+def test_code_version_follows_project_imports() -> None:
+    closure = module_closure("statemerge.pipeline.testing")
+    assert "statemerge.pipeline.testing" in closure
+    assert all(not m.startswith("statemerge.pipeline.") or m == "statemerge.pipeline.testing" for m in closure)
+
+
+def test_plan_gathers_and_maps(toy: Path) -> None:
+    sys.path.insert(0, str(toy))
+    try:
+        cfg = load_config(toy / "pipeline.toml")
+        from statemerge.pipeline.execute import load_registry
+
+        load_registry(cfg.registry, [str(toy)])
+        plan = build_plan(cfg, "toy")
+        assert [len(plan.nodes[n]) for n in ("src", "scale", "sum")] == [3, 3, 1]
+        (summ,) = plan.nodes["sum"]
+        assert [i.coords for i, _ in summ.inputs["parts"].refs] == [{"seed": 0}, {"seed": 1}, {"seed": 2}]
+        scale1 = plan.nodes["scale"][1]
+        assert scale1.inputs["counts"].refs[0][0] is plan.nodes["src"][1]
+        with pytest.raises(ConfigError, match="no node 'nosuch'"):
+            build_plan(cfg, "toy", ["nosuch.x=1"])
+    finally:
+        sys.path.remove(str(toy))
+
+
+def test_layer_check_passes_and_can_fail(tmp_path: Path) -> None:
+    p = subprocess.run([sys.executable, str(REPO / "tools" / "check_layers.py")], capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout
+    sys.path.insert(0, str(REPO / "tools"))
+    try:
+        import check_layers
+
+        for layer in check_layers.LAYERS:
+            (tmp_path / layer).mkdir()
+        (tmp_path / "pipeline" / "bad.py").write_text("def f():\n    from statemerge.stages import x\n")
+        assert check_layers.main(tmp_path) == 1
+    finally:
+        sys.path.remove(str(REPO / "tools"))
