@@ -8,9 +8,9 @@ only on an episode's final step, ``lengths`` (E,).  The transition t -> t+1 uses
 Forward-backward is the scaled (Rabiner) form: ``alpha_hat[t] = P(s_t | o_<=t)``,
 ``c[t] = P(o_t | o_<t)``, ``log L = sum log c``.  The time recursions run in numba (they are
 inherently sequential, and a per-step numpy loop costs ~5 us/step in interpreter overhead);
-the expected transition counts are one BLAS product per action,
-``G[a] = alpha_hat[idx]^T @ W[idx + 1]`` with ``W[t] = B[t] * beta_hat[t] / c[t]``, so that
-``xi_sum[a] = T[a] * G[a]`` and ``G[a] = d log L / d T[a]`` (which SGA reuses).
+the backward pass also accumulates ``G[a] = sum_{t: act[t]=a} outer(alpha_hat[t], W[t+1])``
+with ``W[t] = B[t] * beta_hat[t] / c[t]``, so that ``xi_sum[a] = T[a] * G[a]`` and
+``G[a] = d log L / d T[a]`` (which SGA reuses).
 """
 
 from __future__ import annotations
@@ -21,12 +21,12 @@ from typing import Protocol
 
 import numba
 import numpy as np
-
 from statemerge.algorithms.pomdp import POMDP, episode_bounds
 
 __all__ = [
     "Emission",
     "DiscreteEmission",
+    "MissingActionError",
     "TraceData",
     "FBStats",
     "BWResult",
@@ -37,10 +37,6 @@ __all__ = [
     "viterbi",
     "random_model",
 ]
-
-# Rows of G gathered per BLAS call: bounds the temporary copies to CHUNK x K floats.
-_CHUNK = 1 << 16
-
 
 # --------------------------------------------------------------------------------------------
 # Emission families
@@ -118,6 +114,14 @@ def _accumulate_rows(idx, vals, out):  # pragma: no cover - numba
 # --------------------------------------------------------------------------------------------
 # Trace preparation
 # --------------------------------------------------------------------------------------------
+class MissingActionError(ValueError):
+    """A step inside an episode has no action (``t`` is its flat index)."""
+
+    def __init__(self, t: int, msg: str) -> None:
+        super().__init__(msg)
+        self.t = t
+
+
 @dataclass
 class TraceData:
     """A validated trace: episode starts/lengths and transition indices grouped by action."""
@@ -155,7 +159,8 @@ def prepare(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None,
     inside[bounds[1:] - 1] = False
     if np.any(act[inside] < 0):
         t = int(np.flatnonzero(inside & (act < 0))[0])
-        raise ValueError(f"act[{t}] = {act[t]} inside an episode; -1 is allowed only on an episode's last step")
+        raise MissingActionError(t, f"act[{t}] = {act[t]} inside an episode; -1 is allowed only on an "
+                                 "episode's last step")
     A = int(n_actions) if n_actions is not None else (int(act.max()) + 1 if N and act.max() >= 0 else 1)
     if N and act.max() >= A:
         raise ValueError(f"action index {int(act.max())} >= n_actions={A}")
@@ -218,10 +223,19 @@ def _forward(pi, T, B, act, starts, lengths, alpha, c):  # pragma: no cover - nu
     return ll
 
 
-@numba.njit(cache=True, nogil=True)
-def _backward(T, B, act, starts, lengths, c, beta):  # pragma: no cover - numba
-    """Fill beta (N, K) with beta_hat; overwrite B[t] by W[t] = B[t] beta_hat[t] / c[t] for
-    every non-first step t of an episode (B at episode starts is left unchanged)."""
+# Reassociation lets LLVM vectorise the dot-product reduction; no inf/nan assumptions are made.
+_FAST = {"reassoc", "contract", "nsz", "arcp"}
+
+
+@numba.njit(cache=True, nogil=True, fastmath=_FAST)
+def _backward(T, B, act, starts, lengths, c, alpha, beta, G, need_G):  # pragma: no cover - numba
+    """Fill beta (N, K) with beta_hat and, if need_G, add to G[a] the sum over transitions
+    t -> t+1 with act[t] = a of outer(alpha_hat[t], W[t+1]), W[t] = B[t] beta_hat[t] / c[t].
+
+    B is overwritten by W on every non-first step of an episode.  The G update shares the
+    loop over (i, j) with the beta recursion, so it costs one extra FMA per entry and no
+    (N, K) temporaries; it is also deterministic, unlike a multi-threaded BLAS reduction.
+    """
     K = T.shape[1]
     for e in range(starts.shape[0]):
         s0 = starts[e]
@@ -230,29 +244,21 @@ def _backward(T, B, act, starts, lengths, c, beta):  # pragma: no cover - numba
             beta[last, j] = 1.0
         for t in range(last - 1, s0 - 1, -1):
             inv = 1.0 / c[t + 1]
+            w = B[t + 1]
             for j in range(K):
-                B[t + 1, j] = B[t + 1, j] * beta[t + 1, j] * inv
+                w[j] = w[j] * beta[t + 1, j] * inv
             a = act[t]
             for i in range(K):
+                Ti = T[a, i]
                 acc = 0.0
                 for j in range(K):
-                    acc += T[a, i, j] * B[t + 1, j]
+                    acc += Ti[j] * w[j]
                 beta[t, i] = acc
-
-
-def _is_range(idx: np.ndarray) -> bool:
-    return idx.size > 0 and int(idx[-1]) - int(idx[0]) == idx.size - 1
-
-
-def _gather_products(alpha: np.ndarray, W: np.ndarray, idx: np.ndarray, out: np.ndarray) -> None:
-    """out += alpha[idx].T @ W[idx + 1], in chunks (contiguous runs use views, no copy)."""
-    for lo in range(0, idx.size, _CHUNK):
-        ch = idx[lo:lo + _CHUNK]
-        if _is_range(ch):
-            a0, a1 = int(ch[0]), int(ch[-1]) + 1
-            out += alpha[a0:a1].T @ W[a0 + 1:a1 + 1]
-        else:
-            out += alpha[ch].T @ W[ch + 1]
+                if need_G:
+                    ai = alpha[t, i]
+                    Gi = G[a, i]
+                    for j in range(K):
+                        Gi[j] += ai * w[j]
 
 
 @dataclass
@@ -283,12 +289,8 @@ def forward_backward(T: np.ndarray, pi: np.ndarray, B: np.ndarray, data: TraceDa
     if not np.isfinite(ll):
         return FBStats(loglik=-np.inf, gamma=np.zeros((N, K)), G=np.zeros_like(T), start=np.zeros(K))
     beta = np.empty((N, K))
-    _backward(T, B, data.act, data.starts, data.lengths, c, beta)
     G = np.zeros_like(T)
-    if need_G:
-        for a, idx in enumerate(data.by_action):
-            if idx.size:
-                _gather_products(alpha, B, idx, G[a])
+    _backward(T, B, data.act, data.starts, data.lengths, c, alpha, beta, G, need_G)
     beta *= alpha  # gamma, in place: saves an (N, K) buffer
     start = beta[data.starts].sum(axis=0)
     return FBStats(loglik=float(ll), gamma=beta, G=G, start=start)

@@ -42,7 +42,8 @@ def _draw(rng: np.random.Generator, p: np.ndarray) -> int:
     nz = np.flatnonzero(p)
     if len(nz) == 1:
         return int(nz[0])
-    return int(min(np.searchsorted(np.cumsum(p), rng.random(), side="right"), len(p) - 1))
+    c = np.cumsum(p)
+    return int(min(np.searchsorted(c, rng.random() * c[-1], side="right"), len(p) - 1))
 
 
 def _is_deterministic(world: POMDP) -> bool:
@@ -69,17 +70,32 @@ def label_maps(world: POMDP, model: POMDP) -> tuple[np.ndarray, np.ndarray]:
 
 
 def rollout(world: POMDP, goal: int, model: POMDP, planner: Planner, start: int, rng: np.random.Generator,
-            obs_map: np.ndarray, act_map: np.ndarray, *, gamma: float = GAMMA,
-            max_steps: int = MAX_STEPS) -> tuple[float, bool]:
-    """One closed-loop run from true state ``start``. Returns (reward, used_random)."""
+            obs_map: np.ndarray, act_map: np.ndarray, *, gamma: float = GAMMA, max_steps: int = MAX_STEPS,
+            deterministic_world: bool | None = None) -> tuple[float, bool]:
+    """One closed-loop run from true state ``start``. Returns (reward, used_random).
+
+    In a deterministic world the run is a function of (true state, belief) as long as the planner takes no
+    random action; when that pair repeats exactly with no random action since its last visit, the run is
+    in a loop that never reaches the goal, so it stops early with reward 0 (the same result as running the
+    remaining steps, only faster).
+    """
     s = int(start)
     if s == goal:
         return 1.0, False
+    det = _is_deterministic(world) if deterministic_world is None else deterministic_world
+    seen: dict[tuple[int, bytes], int] = {}
+    last_random = -1
     used_random = False
     b, _ = bel.initial(int(obs_map[_draw(rng, world.E[s])]), model)
     for step in range(1, max_steps + 1):
+        if det:
+            key = (s, b.tobytes())
+            if seen.get(key, -2) > last_random:
+                return 0.0, used_random
+            seen[key] = step
         a, r = planner.act(b, rng)
-        used_random |= r
+        if r:
+            used_random, last_random = True, step
         wa = int(act_map[a])
         if wa >= 0:  # a model action the world lacks leaves the world unchanged
             s = _draw(rng, world.T[wa, s])
@@ -104,7 +120,7 @@ def evaluate_planner(world: POMDP, goal: int, model: POMDP, planner: Planner, *,
         total, n = 0.0, 0
         for _ in range(max(1, rollouts)):
             r, used = rollout(world, goal, model, planner, s, rng, obs_map, act_map, gamma=gamma,
-                              max_steps=max_steps)
+                              max_steps=max_steps, deterministic_world=det)
             total += r
             n += 1
             if det and not used:

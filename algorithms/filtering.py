@@ -20,7 +20,6 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-
 from statemerge.algorithms.pomdp import POMDP, episode_bounds
 
 __all__ = ["Band", "FilterResult", "to_band", "ring_band", "filter_beliefs", "filter_dense"]

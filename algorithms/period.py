@@ -8,10 +8,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
-__all__ = ["PeriodResult", "circular_distance", "direction_change_count", "mismatch", "period_bounds",
-           "period_search"]
+__all__ = ["PeriodResult", "circular_distance", "direction_change_count", "mismatch", "mismatch_numpy",
+           "period_bounds", "period_search"]
 
 
 def circular_distance(a: np.ndarray | int, b: np.ndarray | int, n_dirs: int = 8) -> np.ndarray | int:
@@ -43,8 +44,55 @@ def period_bounds(n_obs: int, count: int, n_dirs: int = 8) -> tuple[int, int, in
     return n, int(-(-n_obs // (n + 1))), int(n_obs // n)
 
 
+@numba.njit(cache=True, nogil=True)
+def _mismatch_kernel(o, lags, n, M, n_dirs):  # pragma: no cover - numba
+    """Integer pair sums of Algorithm 3 per lag: direct pairs for few loops, symbol counts for many."""
+    out = np.empty(lags.shape[0], dtype=np.int64)
+    npairs = n * (n - 1) // 2
+    c = np.zeros(n_dirs, dtype=np.int64)
+    for idx in range(lags.shape[0]):
+        l = lags[idx]
+        tot = 0
+        if npairs <= 2 * n_dirs:
+            for i in range(n - 1):
+                for j in range(i + 1, n):
+                    a = i * l
+                    b = j * l
+                    for k in range(l):
+                        tot += M[o[a + k], o[b + k]]
+        else:
+            for k in range(l):
+                c[:] = 0
+                for i in range(n):
+                    c[o[i * l + k]] += 1
+                s = 0
+                for x in range(n_dirs):
+                    if c[x]:
+                        for y in range(x + 1, n_dirs):
+                            s += c[x] * c[y] * M[x, y]
+                tot += s
+        out[idx] = tot
+    return out
+
+
 def mismatch(obs: np.ndarray, lags: np.ndarray, n: int, n_dirs: int = 8) -> np.ndarray:
-    """D(l) of Algorithm 3 for each candidate period l in ``lags`` (needs n * l <= N).
+    """D(l) of Algorithm 3 for each candidate period l in ``lags`` (needs n * l <= N); numba kernel.
+
+    The sums are exact integers (same values as :func:`mismatch_numpy`), normalised as in the thesis.
+    """
+    o = np.ascontiguousarray(obs, dtype=np.int64)
+    lags = np.ascontiguousarray(lags, dtype=np.int64)
+    if np.any(n * lags > len(o)):
+        raise ValueError("every candidate period l needs n * l <= N")
+    if len(o) and (o.min() < 0 or o.max() >= n_dirs):
+        raise ValueError(f"compass symbols must be in 0..{n_dirs - 1}")
+    M = circular_distance(np.arange(n_dirs)[:, None], np.arange(n_dirs)[None, :], n_dirs).astype(np.int64)
+    tot = _mismatch_kernel(o, lags, int(n), M, int(n_dirs))
+    return tot / (n * (n - 1) * lags.astype(float))
+
+
+def mismatch_numpy(obs: np.ndarray, lags: np.ndarray, n: int, n_dirs: int = 8) -> np.ndarray:
+    """D(l) of Algorithm 3 for each candidate period l in ``lags`` (needs n * l <= N), plain numpy.
 
     D(l) = 1 / (n (n-1) l) * sum_{k<l} sum_{i<j<n} d(O[i l + k], O[j l + k]).
     For few loops the n (n-1) / 2 row pairs are compared directly; for many loops the per-phase

@@ -77,6 +77,9 @@ def q_values(model: POMDP, R: np.ndarray, method: str = "qlearning", *, gamma: f
     rng = np.random.default_rng(seed)
     # successors for every sweep, drawn up front by inverse CDF (rows of unexperienced pairs are unused)
     cdf = np.cumsum(T, axis=2).transpose(1, 0, 2)  # (S, A, S)
+    # normalise so that rounding (rows summing to 1 - 1e-16) can never pick a zero-probability successor
+    last = cdf[..., -1:]
+    cdf = np.where(last > 0, cdf / np.where(last > 0, last, 1.0), 1.0)
     u = rng.random((sweeps, S, A))
     succ = (u[..., None] >= cdf[None]).sum(axis=3)  # (sweeps, S, A)
     np.minimum(succ, S - 1, out=succ)

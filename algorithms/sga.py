@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from statemerge.algorithms.baum_welch import (
     DiscreteEmission,
     Emission,
@@ -56,7 +55,7 @@ class SGAResult:
 
 
 def sga(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None, k: int, *,
-        eta: float = 0.01, n_actions: int | None = None, n_obs: int | None = None,
+        eta: float = 0.1, n_actions: int | None = None, n_obs: int | None = None,
         n_restarts: int = 1, tol: float = 1e-6, max_iter: int = 100, seed: int = 0,
         init: POMDP | None = None, emission: DiscreteEmission | None = None,
         fit_transitions: bool = True, fit_emissions: bool = True, fit_pi: bool = True,
@@ -65,6 +64,8 @@ def sga(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None, k: 
 
     eta      the learning rate of 4.1
     tol      stop when |change of log L| < tol nats
+    A step after which the trace has probability 0 (the projection zeroed a needed entry) is
+    undone and ends that restart.
     """
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
@@ -94,13 +95,20 @@ def sga(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None, k: 
         if not fit_pi and init is not None:
             pi = np.array(init.pi, dtype=float)
         hist: list[float] = []
+        prev = None
         for it in range(max_iter + 1):
             st = forward_backward(T, pi, em.likelihood(data.obs), data, need_G=fit_transitions)
+            if not np.isfinite(st.loglik) and prev is not None:
+                # The projection zeroed a probability the data needs (log L = -inf): undo that
+                # step and stop, rather than return a model that cannot explain its own trace.
+                T, pi, em, st = prev
+                break
             hist.append(st.loglik)
             if it == max_iter or (len(hist) > 1 and abs(hist[-1] - hist[-2]) < tol):
                 break
             if not np.isfinite(st.loglik):
                 break
+            prev = (T, pi, em, st)
             if fit_transitions:
                 T = project_simplex(T + eta * st.G / (n_tr if average else 1.0))
             if fit_emissions:

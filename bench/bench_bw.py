@@ -85,11 +85,9 @@ def setup_ours(n: int, k: int, seed: int = 0, profile: bool = False):
         bw._forward(pi, T, B, data.act, data.starts, data.lengths, alpha, c)
         t2 = time.perf_counter()
         beta = np.empty_like(B)
-        bw._backward(T, B, data.act, data.starts, data.lengths, c, beta)
-        t3 = time.perf_counter()
         G = np.zeros_like(T)
-        for a, idx in enumerate(data.by_action):
-            bw._gather_products(alpha, B, idx, G[a])
+        t3 = time.perf_counter()
+        bw._backward(T, B, data.act, data.starts, data.lengths, c, alpha, beta, G, True)
         t4 = time.perf_counter()
         beta *= alpha
         em2 = em.reestimate(beta, obs)
@@ -98,8 +96,8 @@ def setup_ours(n: int, k: int, seed: int = 0, profile: bool = False):
         state["T"] = xi / xi.sum(axis=2, keepdims=True)
         state["em"] = em2
         t6 = time.perf_counter()
-        ph.update({"emission likelihood B": t1 - t0, "forward (numba)": t2 - t1, "backward (numba)": t3 - t2,
-                   "expected transitions (BLAS)": t4 - t3, "posteriors + emission M-step": t5 - t4,
+        ph.update({"emission likelihood B": t1 - t0, "forward (numba)": t2 - t1, "allocation": t3 - t2,
+                   "backward + expected transitions (numba)": t4 - t3, "posteriors + emission M-step": t5 - t4,
                    "transition M-step": t6 - t5})
         return ph
 

@@ -3,8 +3,11 @@
 Usage (from the repository root; this is what ``make bench`` runs)::
 
     python -m bench.run_all                # full sizes, writes BENCHMARKS.md
-    python -m bench.run_all --quick        # small sizes (smoke test)
+    python -m bench.run_all --quick        # small sizes (smoke test), writes bench/last_run.md
     python -m bench.run_all --only bw,filter --out /tmp/B.md
+
+Only a full run of every bench writes BENCHMARKS.md by default, so that the file never mixes
+figures of different runs; ``--quick`` or ``--only`` default to ``bench/last_run.md``.
 
 Each module exposes ``run(quick: bool) -> Section | list[Section]``.  A bench that raises
 still gets a section (with the error), and the command exits 1 after writing the file.
@@ -33,7 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.run_all", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke test")
     ap.add_argument("--only", default="", help="comma-separated bench names, e.g. bw,filter")
-    ap.add_argument("--out", default=str(REPO / "BENCHMARKS.md"), help="output markdown file")
+    ap.add_argument("--out", default=None,
+                    help="output markdown file (default: BENCHMARKS.md for a full run, else bench/last_run.md)")
     args = ap.parse_args(argv)
     names = discover()
     if args.only:
@@ -43,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"unknown bench(es): {', '.join(sorted(unknown))}; have {', '.join(names)}", file=sys.stderr)
             return 2
         names = [n for n in names if n in want]
+    if args.out is None:
+        args.out = str(REPO / ("bench/last_run.md" if (args.quick or args.only) else "BENCHMARKS.md"))
     sections: list[Section] = []
     failed = False
     t_all = time.perf_counter()

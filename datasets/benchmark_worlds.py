@@ -175,7 +175,8 @@ class ExplorationTrace:
 
 def _sample(rng: np.random.Generator, p: np.ndarray) -> int:
     """One draw from the distribution p (deterministic rows consume one uniform, like any other)."""
-    return int(min(np.searchsorted(np.cumsum(p), rng.random(), side="right"), len(p) - 1))
+    c = np.cumsum(p)
+    return int(min(np.searchsorted(c, rng.random() * c[-1], side="right"), len(p) - 1))
 
 
 def sample_exploration(world: World, steps: int = 200, seed: int = 0, restart: str = "nongoal",

@@ -5,14 +5,23 @@ ingest stage references as ``mapping = "@sources.NAME"``.  Attaching a new robot
 types are standard is config only::
 
     [sources.my_robot]
-    action  = { topic = "/cmd_vel", twist = { forward = [0.25, 0.0], left = [0.0, 0.8], right = [0.0, -0.8] },
-                max_distance = 0.2 }          # Twist -> nearest named command in (linear.x, angular.z)
     control = { topic = "/cmd_vel" }          # one control step per message (default: the action topic)
-    obs     = { topic = "/imu/mag", fields = ["magnetic_field.x", "magnetic_field.y"], heading = "atan2",
-                compass = 8 }                 # discrete symbol: heading -> 8 compass sectors
-    continuous.ir_front = { topic = "/range/front", field = "range" }   # float column "ir_front" (m)
     reward  = { topic = "/reward", field = "reward" }
     episode = { topic = "/episode" }          # each message starts an episode
+
+    [sources.my_robot.action]                 # Twist -> nearest named command in (linear.x, angular.z)
+    topic = "/cmd_vel"
+    twist = { forward = [0.25, 0.0], left = [0.0, 0.8], right = [0.0, -0.8] }
+    max_distance = 0.2
+
+    [sources.my_robot.obs]                    # discrete symbol: heading -> 8 compass sectors
+    topic = "/imu/mag"
+    fields = ["magnetic_field.x", "magnetic_field.y"]
+    heading = "atan2"
+    compass = 8
+
+    [sources.my_robot.continuous]             # float columns, e.g. "ir_front" in metres
+    ir_front = { topic = "/range/front", field = "range" }
 
 Keys (every topic entry takes ``topic`` and ``field``; ``optional = true`` lets the topic be absent):
 
@@ -58,7 +67,6 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-
 from statemerge.datasets.mcap_io import (
     BadReadingError,
     McapInputError,
@@ -76,8 +84,9 @@ _RESERVED = {"episode", "step", "t_ns", "action", "obs", "reward"}
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
-class MappingError(ParamError):
-    """The source mapping is malformed (one line naming the field)."""
+class MappingError(ParamError, ValueError):
+    """The source mapping is malformed (one line naming the field). A ValueError too, so that
+    ``Param(check=)`` reports it as a parameter error of the stage."""
 
 
 # --- validation ---------------------------------------------------------------------------------

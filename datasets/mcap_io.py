@@ -38,10 +38,9 @@ from mcap.decoder import DecoderFactory
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Footer, McapRecord, Message, MessageIndex, Schema, Statistics
+from mcap.records import Channel, Chunk, Footer, McapRecord, Message, MessageIndex, Schema
 from mcap.serialization import stringify_record
 from mcap.stream_reader import StreamReader, breakup_chunk
-
 from statemerge.pipeline.errors import InputError
 
 __all__ = [
@@ -50,7 +49,7 @@ __all__ = [
     "TimeBackwardsError", "BadReadingError", "UnknownActionError",
     "McapSource", "Damage", "TopicData", "JsonDecoderFactory",
     "resolve_source", "iter_blocks", "iter_records", "read_streamed", "read_indexed",
-    "collect_topics", "make_getter",
+    "collect_topics", "make_getter", "decoder_factories", "iter_decoded", "summary_message_count",
 ]
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -441,7 +440,7 @@ class JsonDecoderFactory(DecoderFactory):
         return json.loads
 
 
-def _factories() -> list[DecoderFactory]:
+def decoder_factories() -> list[DecoderFactory]:
     """Fresh factories per file: mcap_ros2/mcap_protobuf cache decoders by schema id."""
     from mcap_protobuf.decoder import DecoderFactory as ProtobufFactory
     from mcap_ros2.decoder import DecoderFactory as Ros2Factory
@@ -544,7 +543,7 @@ def collect_topics(source: McapSource, wanted: dict[str, list[str]], *, recover:
 
 def _collect_file(path: Path, fi: int, wanted: dict[str, list[str]], acc: dict[str, dict[str, Any]],
                   counts: dict[str, int], damages: list[Damage], recover: bool) -> int:
-    factories = _factories()
+    factories = decoder_factories()
     schemas: dict[int, Schema] = {}
     # channel id -> (topic, decoder, getters|None, t list, off list, fi list, value lists, schema, enc)
     plan: dict[int, list[Any]] = {}
@@ -666,7 +665,7 @@ def _check_monotone(td: TopicData) -> None:
 def iter_decoded(path: str | Path, topics: Iterable[str] | None = None,
                  recover: bool = False) -> Iterator[tuple[str, Message, Any]]:
     """``(topic, message, decoded)`` for every message in file order (a convenience for tools/tests)."""
-    factories = _factories()
+    factories = decoder_factories()
     schemas: dict[int, Schema] = {}
     decs: dict[int, tuple[str, Callable[[bytes], Any]]] = {}
     want = None if topics is None else set(topics)
@@ -685,6 +684,3 @@ def iter_decoded(path: str | Path, topics: Iterable[str] | None = None,
             if want is None or topic in want:
                 yield topic, rec, d(rec.data)
 
-
-def is_statistics(r: McapRecord) -> bool:  # small helper used by tests
-    return type(r) is Statistics

@@ -188,6 +188,14 @@ class McapLogWriter:
         self._seq[topic] = seq + 1
         self._w.add_message(channel_id=cid, log_time=t, data=data, publish_time=t, sequence=seq)
 
+    def write_raw(self, topic: str, t_ns: int, data: bytes) -> None:
+        """Log already-encoded bytes on ``topic`` (replaying a log; tests of damaged messages)."""
+        cid = self._channels[topic][0]
+        seq = self._seq.get(topic, 0)
+        self._seq[topic] = seq + 1
+        self._w.add_message(channel_id=cid, log_time=int(t_ns), data=bytes(data), publish_time=int(t_ns),
+                            sequence=seq)
+
     def metadata(self, name: str, data: dict[str, str]) -> None:
         """A Metadata record (e.g. simulator name, seed, world), all values strings."""
         self._w.add_metadata(name, {k: str(v) for k, v in data.items()})

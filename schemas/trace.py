@@ -8,8 +8,12 @@ Columns:
   t_ns     int64    log time of the control step, nanoseconds
   action   dictionary<int32, string>, nullable; null = no action taken (the episode ended here)
   obs      int32, nullable: the discrete observation symbol (null when the source has none)
-  reward   float64, nullable
+  reward   float64, nullable: the reward received during step t (logged in [t_ns[t], t_ns[t+1])); null if none
   <name>   float64: any further columns are named continuous observations (e.g. ``ir1`` in metres)
+
+Written by the ``ingest`` stage from an MCAP log through a source mapping
+(statemerge.datasets.mapping); the action dictionary is the mapping's label list when it has one,
+else the sorted labels seen.  ``summarize_trace`` is what ``pipeline show`` prints for it.
 """
 
 from __future__ import annotations

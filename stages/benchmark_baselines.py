@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 import polars as pl
-
 from statemerge.algorithms.evaluation import random_baseline_exact, random_baseline_sim
 from statemerge.algorithms.pomdp import to_table
 from statemerge.datasets.benchmark_worlds import WORLD_NAMES, make_world
@@ -65,7 +64,9 @@ def random_baseline(*, world: str, trials: int, seed: int, moves_only: bool) -> 
     w = make_world(world)
     acts = [0, 1] if moves_only else None
     exact = random_baseline_exact(w.model, w.goal, actions=acts)
-    sim = random_baseline_sim(w.model, w.goal, seed=seed, rollouts=trials, actions=acts)
+    # a stream per world, so that worlds sharing a transition diagram (NA/AL) get independent samples
+    world_seed = int(np.random.SeedSequence([seed, WORLD_NAMES.index(world)]).generate_state(1)[0])
+    sim = random_baseline_sim(w.model, w.goal, seed=world_seed, rollouts=trials, actions=acts)
     name = "random_moves" if moves_only else "random"
     rows = pl.DataFrame({
         "world": [world] * (trials + 1),

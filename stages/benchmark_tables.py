@@ -17,7 +17,6 @@ import math
 
 import numpy as np
 import polars as pl
-
 from statemerge.algorithms.evaluation import cell_stats
 from statemerge.datasets.benchmark_worlds import DISPLAY_NAMES, WORLD_NAMES
 from statemerge.datasets.thesis_tables import TABLE_TITLES, thesis_value
@@ -169,19 +168,28 @@ def figure(summary: pl.DataFrame, random_learner: str = "random"):
         M[learners.index(r["learner"]), worlds.index(r["world"])] = r["mean"]
     for r in exact.iter_rows(named=True):
         M[-1, worlds.index(r["world"])] = r["mean"]
-    fig, ax = plt.subplots(figsize=(1.0 + 0.75 * len(worlds), 1.2 + 0.38 * len(names)))
-    im = ax.imshow(M, vmin=0, vmax=1, cmap="viridis", aspect="auto")
-    for i in range(M.shape[0]):
-        for j in range(M.shape[1]):
-            if not np.isnan(M[i, j]):
-                ax.text(j, i, f"{M[i, j]:.2f}", ha="center", va="center", fontsize=7,
-                        color="white" if M[i, j] < 0.6 else "black")
-    ax.set_xticks(range(len(worlds)), [DISPLAY_NAMES[w] for w in worlds], rotation=45, ha="right", fontsize=8)
-    ax.set_yticks(range(len(names)), names, fontsize=8)
-    ax.set_title("Benchmark worlds: reward averaged over AP, MLS, Voting, QMDP (0.9^steps, mean of trials)",
-                 fontsize=9)
-    fig.colorbar(im, ax=ax, fraction=0.03)
-    fig.tight_layout()
+    # the thesis's published Avg beside ours (SMTC variants all against Table 5.4; random: Table 5.5's)
+    Th = np.full_like(M, np.nan)
+    for i, lrn in enumerate(names):
+        tab = "5.5" if lrn == "random (exact)" else thesis_table_of(lrn)
+        col = "Random" if lrn == "random (exact)" else "Avg"
+        for j, w in enumerate(worlds):
+            v = thesis_value(tab, w, col) if tab else None
+            Th[i, j] = np.nan if v is None else v
+    fig, axes = plt.subplots(2, 1, figsize=(2.5 + 0.75 * len(worlds), 2.6 + 0.8 * len(names)), sharex=True,
+                             layout="constrained")
+    for ax, data, title in ((axes[0], M, "ours (mean of AP/MLS/Voting/QMDP and trials)"),
+                            (axes[1], Th, "thesis, published (Tables 5.1-5.5, Avg)")):
+        im = ax.imshow(data, vmin=0, vmax=1, cmap="viridis", aspect="auto")
+        for i in range(data.shape[0]):
+            for j in range(data.shape[1]):
+                if not np.isnan(data[i, j]):
+                    ax.text(j, i, f"{data[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                            color="white" if data[i, j] < 0.6 else "black")
+        ax.set_yticks(range(len(names)), names, fontsize=8)
+        ax.set_title(title, fontsize=9)
+    axes[1].set_xticks(range(len(worlds)), [DISPLAY_NAMES[w] for w in worlds], rotation=45, ha="right", fontsize=8)
+    fig.colorbar(im, ax=axes, fraction=0.02)
     return fig
 
 

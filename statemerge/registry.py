@@ -8,5 +8,16 @@ registers them.
 """
 
 STAGES = [
+    "statemerge.stages.benchmark_world",
+    "statemerge.stages.evaluate_planners",
+    "statemerge.stages.benchmark_baselines",
+    "statemerge.stages.benchmark_tables",
     "statemerge.stages.ingest",
+    "statemerge.stages.wallfollow_sim",
+    "statemerge.stages.period_search",
+    "statemerge.stages.ring_hmm",
+    "statemerge.stages.localize",
+    "statemerge.stages.perimeter_report",
+    "statemerge.stages.smtc", "statemerge.stages.bfmm", "statemerge.stages.estimate", "statemerge.stages.oracle",
+    "statemerge.stages.baum_welch", "statemerge.stages.sga",
 ]

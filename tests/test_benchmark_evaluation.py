@@ -115,3 +115,22 @@ def test_thesis_tables_module_shape():
     assert set(THESIS_TABLES) == {"5.1", "5.2", "5.3", "5.4", "5.5"}
     for tab in THESIS_TABLES.values():
         assert set(tab) == set(WORLD_NAMES)
+
+
+def test_loop_shortcut_changes_nothing():
+    """Stopping a run whose (state, belief) repeats gives the same rewards as running all 250 steps."""
+    from statemerge.algorithms.evaluation import label_maps, rollout
+    from statemerge.algorithms.planners import make_planner
+
+    w = make_world("hard8_al")
+    rng = np.random.default_rng(5)
+    T = 0.7 * w.model.T + 0.3 * rng.dirichlet(np.ones(8), size=(2, 8))   # a smeared model
+    m = POMDP(T=T, E=0.8 * w.model.E + 0.2 / 7, pi=w.model.pi, action_labels=w.model.action_labels,
+              obs_labels=w.model.obs_labels)
+    om, am = label_maps(w.model, m)
+    for kind in ("MLS", "Voting", "QMDP", "AP"):
+        pl = make_planner(kind, m, 6, q_method="value_iteration", depth_limit=3)
+        for s in range(8):
+            a = rollout(w.model, 7, m, pl, s, np.random.default_rng(s), om, am, deterministic_world=True)
+            b = rollout(w.model, 7, m, pl, s, np.random.default_rng(s), om, am, deterministic_world=False)
+            assert a == b, (kind, s)

@@ -6,7 +6,6 @@ import itertools
 
 import numpy as np
 import pytest
-
 from statemerge.algorithms.baum_welch import (
     DiscreteEmission,
     baum_welch,
@@ -92,7 +91,7 @@ def test_posteriors_and_gradient_match_brute_force():
     gamma = np.zeros((N, K))
     xi = np.zeros((A, K, K))
     Z = {}
-    for s0, seq, p in _paths(m, obs, act, lengths):
+    for s0, _seq, p in _paths(m, obs, act, lengths):
         Z[s0] = Z.get(s0, 0.0) + p
     for s0, seq, p in _paths(m, obs, act, lengths):
         w = p / Z[s0]

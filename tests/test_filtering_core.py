@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from statemerge.algorithms.filtering import Band, filter_beliefs, filter_dense, ring_band, to_band
 from statemerge.algorithms.pomdp import POMDP
 

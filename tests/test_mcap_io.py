@@ -10,7 +10,6 @@ from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Message
 from mcap.stream_reader import StreamReader
-
 from statemerge.datasets.mcap_io import (
     BadSourceError,
     CorruptMcapError,
@@ -165,7 +164,7 @@ def test_recover_keeps_exactly_the_undamaged_prefix(tmp_path: Path, chunking: bo
 
 
 def test_recover_salvages_a_cut_zstd_chunk(tmp_path: Path) -> None:
-    data = _log("zstd", n=400, chunk_size=100_000)  # one big chunk
+    data = _log("zstd", n=6000, chunk_size=10_000_000)  # one chunk of several 128 KiB zstd blocks
     full = tmp_path / "full.mcap"
     full.write_bytes(data)
     all_msgs = _messages(full)

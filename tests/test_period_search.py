@@ -4,9 +4,13 @@ import time
 
 import numpy as np
 import pytest
-
 from statemerge.algorithms.period import (
-    circular_distance, direction_change_count, mismatch, period_bounds, period_search,
+    circular_distance,
+    direction_change_count,
+    mismatch,
+    mismatch_numpy,
+    period_bounds,
+    period_search,
 )
 
 
@@ -54,8 +58,9 @@ def test_mismatch_matches_algorithm3_loops(n):
     rng = np.random.default_rng(0)
     o = rng.integers(0, 8, size=n * 13 + 5)
     lags = np.arange(8, 14)
-    D = mismatch(o, lags, n)
-    assert np.allclose(D, [_brute(o, l, n) for l in lags], rtol=0, atol=1e-12)
+    ref = [_brute(o, l, n) for l in lags]
+    assert np.allclose(mismatch(o, lags, n), ref, rtol=0, atol=1e-12)
+    assert np.allclose(mismatch_numpy(o, lags, n), ref, rtol=0, atol=1e-12)
 
 
 def _synthetic(period, n_steps, rng, noise=0.05):

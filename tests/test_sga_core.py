@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from statemerge.algorithms.baum_welch import baum_welch
+from statemerge.algorithms.baum_welch import baum_welch, log_likelihood
 from statemerge.algorithms.pomdp import POMDP
 from statemerge.algorithms.sga import project_simplex, sga
 
@@ -69,3 +68,15 @@ def test_bw_beats_sga_on_thesis_hmm_same_init():
     np.testing.assert_array_equal(sg.model.E, E)
     # BW recovers the near-deterministic switching of the true HMM (0.99).
     assert bw.model.T[0, 0, 1] > 0.95 and bw.model.T[0, 1, 0] > 0.95
+
+
+def test_step_to_impossible_model_is_undone():
+    """A huge learning rate makes the projection zero entries the trace needs; SGA must undo it."""
+    rng = np.random.default_rng(0)
+    states = np.cumsum(rng.integers(0, 2, 200)) % 4  # a ring walked with random stay/advance
+    obs = states.copy()
+    act = np.zeros(200, dtype=np.int64)
+    act[-1] = -1
+    res = sga(obs, act, None, 4, eta=50.0, n_restarts=3, max_iter=50, seed=1)
+    assert all(np.all(np.isfinite(h)) for h in res.histories)
+    assert np.isfinite(log_likelihood(res.model, obs, act, None))

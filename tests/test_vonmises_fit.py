@@ -3,9 +3,14 @@
 import numpy as np
 import pytest
 from scipy import stats
-
 from statemerge.algorithms.vonmises import (
-    best_fisher, discretize, dobson_kappa, fit_common, fit_common_angles, mean_direction, ml_kappa,
+    best_fisher,
+    discretize,
+    dobson_kappa,
+    fit_common,
+    fit_common_angles,
+    mean_direction,
+    ml_kappa,
 )
 
 

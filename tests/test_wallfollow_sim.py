@@ -4,10 +4,16 @@ import math
 
 import numpy as np
 import pytest
-
 from statemerge.datasets.wallfollow import (
-    COMMANDS, RobotParams, WallFollowEnv, World, compass_symbol, project_arc, reference_contour,
-    simulate, wallfollow,
+    COMMANDS,
+    RobotParams,
+    WallFollowEnv,
+    World,
+    compass_symbol,
+    project_arc,
+    reference_contour,
+    simulate,
+    wallfollow,
 )
 
 

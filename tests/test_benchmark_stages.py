@@ -1,0 +1,118 @@
+"""The benchmark stages through the pipeline: source -> ingest -> evaluate -> tables, cached rerun."""
+
+import textwrap
+
+import numpy as np
+import polars as pl
+import pytest
+from click.testing import CliRunner
+from statemerge.datasets.benchmark_worlds import make_world, sample_exploration
+from statemerge.pipeline.cli import cli
+
+EXPERIMENT = """
+[pipeline]
+registry = ["statemerge.registry"]
+
+[sources.benchmark]
+action = { topic = "/action", field = "label" }
+obs = { topic = "/percept", field = "symbol" }
+episode = { topic = "/episode", field = "episode" }
+
+[experiments.small]
+axes = { world = [{ name = "harder4_al", k = 4 }, { name = "gold6_na", k = 6 }], trial = { range = [0, 2] } }
+
+[experiments.small.nodes.explore]
+stage = "benchmark_world"
+params = { world = "${world.name}", seed = "${trial}", steps = 60 }
+
+[experiments.small.nodes.ingest]
+stage = "ingest"
+inputs = { log = "explore.log" }
+params = { mapping = "@sources.benchmark" }
+
+[experiments.small.nodes.model]
+stage = "benchmark_true_model"
+params = { world = "${world.name}" }
+
+[experiments.small.nodes.evaluate]
+stage = "evaluate_planners"
+over = ["world", "trial"]
+inputs = { model = "model.model" }
+params.world = "${world.name}"
+params.trial = "${trial}"
+params.seed = "${trial}"
+params.learner = "given"
+params.q_method = "value_iteration"
+
+[experiments.small.nodes.true]
+stage = "true_model_baseline"
+params = { world = "${world.name}", trials = 2 }
+
+[experiments.small.nodes.random]
+stage = "random_baseline"
+params = { world = "${world.name}", trials = 5 }
+
+[experiments.small.nodes.tables]
+stage = "benchmark_tables"
+over = []
+inputs.true = "true.rows"
+inputs.random = "random.rows"
+inputs.smtc = "evaluate.rows"
+inputs.other = "true.rows"
+inputs.oracle = "random.rows"
+inputs.bfmm = "random.rows"
+inputs.baum_welch = "random.rows"
+inputs.sga = "random.rows"
+"""
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bench")
+    (root / "pipeline.toml").write_text(textwrap.dedent(EXPERIMENT))
+    return root
+
+
+def run(project, *args):
+    res = CliRunner().invoke(cli, ["--config", str(project / "pipeline.toml"), "--store", str(project / "store"),
+                                   *args], catch_exceptions=False)
+    return res
+
+
+def test_pipeline_run_and_cached_rerun(project):
+    res = run(project, "run", "small", "-q")
+    assert res.exit_code == 0, res.output
+    assert " 0 cached" in res.output
+    res2 = run(project, "run", "small", "-q")
+    assert res2.exit_code == 0 and " 0 ran" in res2.output
+    store = project / "store"
+    md = next(store.rglob("tables.md")).read_text()
+    assert "## true — Table 5.5" in md and "| Harder 4 AL |" in md and "| Gold 6 NA |" in md
+    assert next(store.rglob("figure.png")).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = pl.read_parquet(next(store.rglob("summary.parquet")))
+    cell = summary.filter((pl.col("world") == "harder4_al") & (pl.col("learner") == "given")
+                          & (pl.col("planner") == "QMDP"))
+    assert cell["mean"][0] == pytest.approx((0.6561 + 0.81 + 0.9 + 1) / 4)
+    assert cell["thesis"][0] is None                     # a learner name with no thesis table
+    true = summary.filter((pl.col("world") == "harder4_al") & (pl.col("learner") == "true")
+                          & (pl.col("planner") == "QMDP"))
+    assert true["thesis"][0] == pytest.approx(0.842) and true["better"][0]
+    rows = pl.read_parquet(next(p for p in store.rglob("rows.parquet") if "benchmark_tables" in str(p)))
+    # duplicates across slots (true.rows wired twice) are kept once
+    assert rows.filter(pl.col("learner") == "true").height == 2 * 2 * 4
+
+
+def test_source_ingest_roundtrip(project):
+    """The ingested trace of the benchmark_world log equals the sampled exploration trace."""
+    store = project / "store"
+    w = make_world("harder4_al")
+    tr = sample_exploration(w, steps=60, seed=1)
+    found = False
+    for p in store.rglob("trace.parquet"):
+        df = pl.read_parquet(p)
+        if len(df) == 60 and np.array_equal(df["obs"].to_numpy(), tr.obs):
+            acts = [None if a < 0 else f"a{a + 1}" for a in tr.act]
+            assert df["action"].cast(pl.String).to_list() == acts
+            assert np.array_equal(np.bincount(df["episode"].to_numpy()), tr.lengths)
+            found = True
+    assert found
