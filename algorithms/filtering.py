@@ -218,7 +218,7 @@ def filter_beliefs(T: Band | np.ndarray | POMDP, E: np.ndarray | None, obs: np.n
     band, E, obs, act, lengths, bounds = _inputs(T, E, obs, act, lengths)
     K = band.n_states
     N = obs.shape[0]
-    offs = band.offsets.astype(np.int64)
+    offs = _signed(band.offsets.astype(np.int64), K)  # wrap copies need |offset| <= K / 2
     vals = band.values
     if offs.size < 3:
         # Pad to three offsets with zero weights: the fused 3-offset pass is the fast path.

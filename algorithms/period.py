@@ -45,26 +45,42 @@ def period_bounds(n_obs: int, count: int, n_dirs: int = 8) -> tuple[int, int, in
 
 
 @numba.njit(cache=True, nogil=True)
-def _mismatch_kernel(o, lags, n, M, n_dirs):  # pragma: no cover - numba
-    """Integer pair sums of Algorithm 3 per lag: direct pairs for few loops, symbol counts for many."""
+def _mismatch_kernel(o, lags, n, M, n_dirs, partial):  # pragma: no cover - numba
+    """Per lag: (integer sum of d over compared pairs, number of compared pairs).
+
+    Rows i = 0..n-1 (and with ``partial`` the incomplete row n, over the phases k < N - n l).
+    Few rows: every pair of rows directly; many rows: per phase symbol counts c, sum_{x<y} c_x c_y M.
+    """
+    N = o.shape[0]
     out = np.empty(lags.shape[0], dtype=np.int64)
-    npairs = n * (n - 1) // 2
+    cnt = np.empty(lags.shape[0], dtype=np.int64)
+    rows = n + 1 if partial else n
     c = np.zeros(n_dirs, dtype=np.int64)
     for idx in range(lags.shape[0]):
         l = lags[idx]
         tot = 0
-        if npairs <= 2 * n_dirs:
-            for i in range(n - 1):
-                for j in range(i + 1, n):
+        pairs = 0
+        if rows * (rows - 1) // 2 <= 2 * n_dirs:
+            for i in range(rows - 1):
+                for j in range(i + 1, rows):
                     a = i * l
                     b = j * l
-                    for k in range(l):
+                    kk = min(l, N - b)
+                    if kk <= 0:
+                        continue
+                    pairs += kk
+                    for k in range(kk):
                         tot += M[o[a + k], o[b + k]]
         else:
             for k in range(l):
                 c[:] = 0
-                for i in range(n):
-                    c[o[i * l + k]] += 1
+                m = 0
+                for i in range(rows):
+                    t = i * l + k
+                    if t < N:
+                        c[o[t]] += 1
+                        m += 1
+                pairs += m * (m - 1) // 2
                 s = 0
                 for x in range(n_dirs):
                     if c[x]:
@@ -72,13 +88,18 @@ def _mismatch_kernel(o, lags, n, M, n_dirs):  # pragma: no cover - numba
                             s += c[x] * c[y] * M[x, y]
                 tot += s
         out[idx] = tot
-    return out
+        cnt[idx] = pairs
+    return out, cnt
 
 
-def mismatch(obs: np.ndarray, lags: np.ndarray, n: int, n_dirs: int = 8) -> np.ndarray:
+def mismatch(obs: np.ndarray, lags: np.ndarray, n: int, n_dirs: int = 8, partial: bool = False) -> np.ndarray:
     """D(l) of Algorithm 3 for each candidate period l in ``lags`` (needs n * l <= N); numba kernel.
 
-    The sums are exact integers (same values as :func:`mismatch_numpy`), normalised as in the thesis.
+    D(l) = (sum of d over the compared pairs) / (2 * number of compared pairs): with ``partial=False``
+    (Algorithm 3 as written: n complete rows) that is exactly 1 / (n (n-1) l) * sum_{k<l} sum_{i<j<n};
+    ``partial=True`` also compares the incomplete (n+1)-th repetition where it exists (6.4 mentions
+    comparing n or n+1 candidate states), so the tail of the trace is not wasted.
+    The sums are exact integers (the same values as :func:`mismatch_numpy` for ``partial=False``).
     """
     o = np.ascontiguousarray(obs, dtype=np.int64)
     lags = np.ascontiguousarray(lags, dtype=np.int64)
@@ -87,8 +108,8 @@ def mismatch(obs: np.ndarray, lags: np.ndarray, n: int, n_dirs: int = 8) -> np.n
     if len(o) and (o.min() < 0 or o.max() >= n_dirs):
         raise ValueError(f"compass symbols must be in 0..{n_dirs - 1}")
     M = circular_distance(np.arange(n_dirs)[:, None], np.arange(n_dirs)[None, :], n_dirs).astype(np.int64)
-    tot = _mismatch_kernel(o, lags, int(n), M, int(n_dirs))
-    return tot / (n * (n - 1) * lags.astype(float))
+    tot, pairs = _mismatch_kernel(o, lags, int(n), M, int(n_dirs), bool(partial))
+    return tot / (2.0 * pairs)
 
 
 def mismatch_numpy(obs: np.ndarray, lags: np.ndarray, n: int, n_dirs: int = 8) -> np.ndarray:
@@ -135,10 +156,11 @@ class PeriodResult:
 
 
 def period_search(obs: np.ndarray, n_dirs: int = 8, l_min: int | None = None, l_max: int | None = None,
-                  n_loops: int | None = None) -> PeriodResult:
+                  n_loops: int | None = None, partial: bool = False) -> PeriodResult:
     """Algorithm 3 (first part): L = argmin_l D(l) over the bounds given by the direction counter.
 
     ``obs`` (N,) compass symbols of one trace. Bounds and n may be forced (e.g. for tests).
+    ``partial`` also compares the incomplete last repetition (see :func:`mismatch`).
     Ties go to the smallest l (numpy argmin).
     """
     o = np.asarray(obs, dtype=np.int64)
@@ -154,5 +176,5 @@ def period_search(obs: np.ndarray, n_dirs: int = 8, l_min: int | None = None, l_
     if lo > hi:
         raise ValueError(f"empty period range [{lo}, {hi}]")
     lags = np.arange(lo, hi + 1)
-    D = mismatch(o, lags, n, n_dirs)
+    D = mismatch(o, lags, n, n_dirs, partial=partial)
     return PeriodResult(int(lags[int(np.argmin(D))]), lags, D, C, n, lo, hi)

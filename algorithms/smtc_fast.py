@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-
 from statemerge.algorithms.smtc import (
     check_trace,
     relabel_first_appearance,
@@ -240,22 +239,101 @@ def _finalize(v, sa, part, lb_, rb_, gg, gl, gr, hh, hl, hr, ch_head, ch_next): 
 
 # --- 3./4. candidate edges ------------------------------------------------------------------------
 
+def _forward_rmq(obs: np.ndarray, act: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(rank, sparse table) of the forward token strings z_t = (A_t, O_{t+1}), z_{t+1}, ...
+
+    The forward match length f of Algorithm 1 from (i, j) is then an O(1) range-minimum query
+    (:func:`_forward_lcp`).  Built only when direct forward walks get long (long exact repeats).
+    """
+    n = obs.size
+    n_obs = int(obs.max(initial=0)) + 1
+    n_act = int(act.max(initial=0)) + 1
+    nxt = np.zeros(n, dtype=np.int64)
+    nxt[:-1] = obs[1:]
+    key = np.where(valid, act * n_obs + nxt, n_act * n_obs + np.arange(n, dtype=np.int64))
+    _, rank = np.unique(key, return_inverse=True)
+    rank = rank.astype(np.int64)
+    h = 1
+    while h < n and rank.max(initial=0) + 1 < n:
+        second = np.full(n, -1, dtype=np.int64)
+        second[:-h] = rank[h:]
+        _, rank = np.unique(rank * (n + 1) + (second + 1), return_inverse=True)
+        rank = rank.astype(np.int64)
+        h *= 2
+    sa = np.argsort(rank, kind="stable").astype(np.int64)
+    lcp = _forward_kasai(sa, rank, key, valid)
+    levels = max(int(np.log2(max(n, 2))) + 1, 1)
+    table = np.zeros((levels, n), dtype=np.int64)
+    table[0] = lcp
+    for lev in range(1, levels):
+        half = 1 << (lev - 1)
+        table[lev] = table[lev - 1]
+        table[lev, : n - half] = np.minimum(table[lev - 1, : n - half], table[lev - 1, half:])
+    return rank, table
+
+
 @njit(cache=True)
-def _contradiction(g, x, obs, act, valid):  # pragma: no cover - numba
+def _forward_kasai(sa, rank, key, valid):  # pragma: no cover - numba
+    n = sa.shape[0]
+    lcp = np.zeros(n, dtype=np.int64)
+    h = 0
+    for t in range(n):
+        r = rank[t]
+        if r > 0:
+            j = sa[r - 1]
+            while t + h < n and j + h < n and key[t + h] == key[j + h]:
+                h += 1
+            lcp[r] = h
+        else:
+            h = 0
+        if valid[t]:
+            if h > 0:
+                h -= 1
+        else:
+            h = 0
+    return lcp
+
+
+@njit(cache=True)
+def _forward_lcp(i, j, frank, table):  # pragma: no cover - numba
+    r1 = frank[i]
+    r2 = frank[j]
+    if r1 > r2:
+        r1, r2 = r2, r1
+    length = r2 - r1
+    lev = 0
+    while (1 << (lev + 1)) <= length:
+        lev += 1
+    a = table[lev, r1 + 1]
+    b = table[lev, r2 - (1 << lev) + 1]
+    return a if a < b else b
+
+
+@njit(cache=True)
+def _contradiction(g, x, obs, act, valid, walk, use_rmq, frank, table):  # pragma: no cover - numba
     """True when the forward loop of Algorithm 1 from (g, x) ends with c = f = 0."""
+    if use_rmq:
+        f = _forward_lcp(g, x, frank, table)
+        return valid[g + f] and valid[x + f] and act[g + f] == act[x + f]
     l = 0
     while valid[g + l] and valid[x + l] and act[g + l] == act[x + l]:
         if obs[g + l + 1] != obs[x + l + 1]:
             return True
         l += 1
+        walk[0] += 1
     return False
 
 
 @njit(cache=True)
 def _candidates(fill, nn, lb_, rb_, dep, gg, gl, gr, hh, hl, hr, sa, part, obs, act, valid,
-                ac, ab, af, counts, pos, out_u, out_v):  # pragma: no cover - numba
-    """fill=False: counts[w] += number of candidates of weight w.  fill=True: write them at pos[w]."""
+                ac, ab, af, counts, pos, out_u, out_v, walk, budget, use_rmq, frank, table):  # pragma: no cover
+    """fill=False: counts[w] += number of candidates of weight w.  fill=True: write them at pos[w].
+
+    Returns False (counting pass only) when the direct forward walks exceed ``budget`` steps.
+    """
     for v in range(nn):
+        if not fill and not use_rmq and walk[0] > budget:
+            return False
         k = dep[v]
         if k < 1:
             continue
@@ -282,7 +360,7 @@ def _candidates(fill, nn, lb_, rb_, dep, gg, gl, gr, hh, hl, hr, sa, part, obs, 
                     if part[x] == pg:
                         # same next action: a kappa = 1 edge of weight a_b * b, if it contradicts
                         w = ab * bk
-                        if w > 0 and _contradiction(g, x, obs, act, valid):
+                        if w > 0 and _contradiction(g, x, obs, act, valid, walk, use_rmq, frank, table):
                             if fill:
                                 p = pos[w]
                                 out_u[p] = min(g, x)
@@ -308,9 +386,10 @@ def _candidates(fill, nn, lb_, rb_, dep, gg, gl, gr, hh, hl, hr, sa, part, obs, 
                         pos[w] = p + 1
                     else:
                         counts[w] += 1
+    return True
 
 
-def _candidate_arrays(obs, act, lengths, variant: str, timings: dict | None = None):
+def _candidate_arrays(obs, act, lengths, variant: str, timings: dict | None = None, force_rmq: bool = False):
     """(u, v, offs): candidates with u < v; those of weight w are u[offs[w]:offs[w+1]]."""
     import time
 
@@ -329,18 +408,32 @@ def _candidate_arrays(obs, act, lengths, variant: str, timings: dict | None = No
     maxw = ac + (ab + af) * (maxk // 2 + 1) + 1
     counts = np.zeros(maxw + 1, dtype=np.int64)
     dummy = np.zeros(1, dtype=np.int32)
-    _candidates(False, nn, lb_, rb_, dep, gg, gl, gr, hh, hl, hr, sa, part, obs, act, valid,
-                ac, ab, af, counts, counts, dummy, dummy)
+    walk = np.zeros(1, dtype=np.int64)
+    budget = 64 * n + 100_000  # direct forward walks beyond this: long repeats, use the RMQ instead
+    frank = np.zeros(1, dtype=np.int64)
+    table = np.zeros((1, 1), dtype=np.int64)
+    use_rmq = bool(force_rmq)
+    if use_rmq:
+        frank, table = _forward_rmq(obs, act, valid)
+    ok = _candidates(False, nn, lb_, rb_, dep, gg, gl, gr, hh, hl, hr, sa, part, obs, act, valid,
+                     ac, ab, af, counts, counts, dummy, dummy, walk, budget, use_rmq, frank, table)
+    if not ok:
+        use_rmq = True
+        frank, table = _forward_rmq(obs, act, valid)
+        counts[:] = 0
+        _candidates(False, nn, lb_, rb_, dep, gg, gl, gr, hh, hl, hr, sa, part, obs, act, valid,
+                    ac, ab, af, counts, counts, dummy, dummy, walk, budget, use_rmq, frank, table)
     offs = np.concatenate([[0], np.cumsum(counts)])
     pos = offs[:-1].copy()
     total = int(offs[-1])
     out_u = np.empty(total, dtype=np.int32)
     out_v = np.empty(total, dtype=np.int32)
     _candidates(True, nn, lb_, rb_, dep, gg, gl, gr, hh, hl, hr, sa, part, obs, act, valid,
-                ac, ab, af, counts, pos, out_u, out_v)
+                ac, ab, af, counts, pos, out_u, out_v, walk, budget, use_rmq, frank, table)
     t3 = time.perf_counter()
     if timings is not None:
-        timings.update(suffix_array=t1 - t0, lcp_tree=t2 - t1, candidates=t3 - t2, n_candidates=total)
+        timings.update(suffix_array=t1 - t0, lcp_tree=t2 - t1, candidates=t3 - t2, n_candidates=total,
+                       forward_rmq=use_rmq)
     return out_u, out_v, offs
 
 

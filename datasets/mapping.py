@@ -675,7 +675,12 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
             if td is None:
                 continue
             if name == "state":
-                v = np.asarray(td.values[e["field"]], dtype=np.int64)[aligned(td, path)]
+                vals = td.values[e["field"]]
+                bad = [k for k, v in enumerate(vals) if isinstance(v, bool) or not isinstance(v, int)]
+                if bad:
+                    raise BadReadingError(f"{ctx.where(td, bad[0])}: field '{e['field']}' ({path}) must be an "
+                                          f"integer state, got {vals[bad[0]]!r}")
+                v = np.asarray(vals, dtype=np.int64)[aligned(td, path)]
                 tcols["state"] = pa.array(v.astype(np.int32))
             else:
                 tcols[name] = pa.array(_floats(ctx, td, e["field"], path)[aligned(td, path)])

@@ -32,6 +32,8 @@ CONFIG_ENV = "STATEMERGE_CONFIG"
 _NODE_FIELDS = {"stage", "params", "inputs", "over", "description"}
 _EXP_FIELDS = {"description", "axes", "nodes"}
 _PIPELINE_FIELDS = {"registry", "store", "include", "jobs"}
+#: tables an included file may add: experiments, named log mappings, world definitions (polygons, ...)
+_INCLUDE_SECTIONS = ("experiments", "sources", "worlds")
 _TEMPLATE = re.compile(r"\$\{([A-Za-z_]\w*)((?:\.\w+)*)\}")
 
 
@@ -105,17 +107,17 @@ def load_config(path: str | os.PathLike[str] | None = None) -> Config:
     for pattern in pipe.get("include", []):
         for inc in sorted(glob.glob(str(p.parent / pattern))):
             extra = _read_toml(Path(inc))
-            for section in ("experiments", "sources"):
+            for section in _INCLUDE_SECTIONS:
                 for name, table in extra.get(section, {}).items():
                     if name in data.setdefault(section, {}):
                         raise ConfigError(f"{inc}: {section}.{name} is already defined")
                     data[section][name] = table
                     if section == "experiments":
                         origins[name] = Path(inc)
-            bad = set(extra) - {"experiments", "sources"}
+            bad = set(extra) - set(_INCLUDE_SECTIONS)
             if bad:
-                raise ConfigError(f"{inc}: included files may only hold [experiments] and [sources], "
-                                  f"found [{sorted(bad)[0]}]")
+                raise ConfigError(f"{inc}: included files may only hold "
+                                  f"{', '.join(f'[{x}]' for x in _INCLUDE_SECTIONS)}, found [{sorted(bad)[0]}]")
     cfg = Config(p, data, origins)
     for name, exp in cfg.experiments.items():
         _check_experiment(cfg, name, exp)

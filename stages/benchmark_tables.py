@@ -193,6 +193,14 @@ def figure(summary: pl.DataFrame, random_learner: str = "random"):
     return fig
 
 
+def _example() -> tuple[dict, dict]:
+    from statemerge.stages.benchmark_baselines import random_baseline, true_model_baseline
+
+    rnd = random_baseline.func(world="hard4_al", trials=4, seed=0, moves_only=False)["rows"]
+    true = true_model_baseline.func(**true_model_baseline.validate_params({"world": "hard4_al", "trials": 2}))
+    return {"random": [Item({"world": "hard4_al"}, rnd)], "true": [Item({"world": "hard4_al"}, true["rows"])]}, {}
+
+
 @stage(
     name="benchmark_tables",
     kind="report",
@@ -201,6 +209,7 @@ def figure(summary: pl.DataFrame, random_learner: str = "random"):
             Param("oracle_learner", str, default="oracle",
                   doc="learner name of the oracle (efficiency denominator)")],
     outputs={"rows": Table(ROWS), "summary": Table(SUMMARY), "tables": Text(suffix=".md"), "figure": Figure()},
+    example=_example,
 )
 def benchmark_tables(*, random_learner: str, oracle_learner: str, **slots: list[Item] | None) -> dict:
     """Tables 5.1-5.5 side by side with the thesis: summary statistics, Markdown tables and a figure."""

@@ -51,6 +51,13 @@ def score_models(models: list[tuple[str, object]], *, world: str, trial: int, pl
                                       "trial": pl.Int32, "reward": pl.Float64})
 
 
+def _example() -> tuple[dict, dict]:
+    from statemerge.algorithms.pomdp import to_table
+
+    m = to_table(make_world("harder4_al").model)
+    return {"model": [Item({"variant": "c"}, m)]}, {"world": "harder4_al", "learner": "smtc_{variant}"}
+
+
 PARAMS = [
     Param("world", str, default="easy4_na", choices=WORLD_NAMES, doc="the true world the planners act in"),
     Param("trial", int, default=0, ge=0, doc="trial index written to the rows"),
@@ -71,6 +78,7 @@ PARAMS = [
     params=[Param("learner", str, default="learner", doc="learner name; may use the model's coordinates, "
                                                           "e.g. 'smtc_{variant}'"), *PARAMS],
     outputs={"rows": Table(ROWS)},
+    example=_example,
 )
 def evaluate_planners(model: list[Item], *, learner: str, world: str, trial: int, planners: list, q_method: str,
                       depth_limit: int, seed: int, rollouts: int) -> dict:

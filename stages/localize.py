@@ -5,8 +5,9 @@ and a test trace with its truth. Each learned state is mapped to the circular me
 the training steps it labels; the test trace is tracked from a uniform belief (reset to uniform on
 an impossible observation) for every section start in ``sections`` (offsets from ``test_start``,
 each section running to the end of the trace). Per section: resets, time to localize (first step
-after which the error stays under ``tol_cm``), median/mean error after localization, and the
-learned period against the true mean loop period of the training steps.
+after which the error stays under ``tol_cm``; ``t_first``: the first step under it), median/mean
+error after localization, and the learned period against the true mean loop period of the
+training steps.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ LOCALIZATION_METRICS = TableSchema(
         pa.field("step_cm", pa.float64(), False),
         pa.field("resets", pa.int32(), False),
         pa.field("t_localize", pa.int32(), True),
+        pa.field("t_first", pa.int32(), True),
         pa.field("median_err_cm", pa.float64(), True),
         pa.field("mean_err_cm", pa.float64(), True),
         pa.field("median_err_steps", pa.float64(), True),
@@ -130,6 +132,7 @@ def localize(model: pl.DataFrame, labels: pl.DataFrame, train_truth: pl.DataFram
         rows.append({"case": case, "section": s0, "n_steps": n, "period": K, "true_period": true_period,
                      "period_err_pct": 100.0 * (K / true_period - 1.0), "step_cm": step_cm,
                      "resets": lr.n_resets, "t_localize": lr.t_localize,
+                     "t_first": int(np.argmax(lr.err_cm < tol_cm)) if np.any(lr.err_cm < tol_cm) else None,
                      "median_err_cm": None if lr.t_localize is None else lr.median_err_after_cm,
                      "mean_err_cm": None if lr.t_localize is None else lr.mean_err_after_cm,
                      "median_err_steps": None if lr.t_localize is None else lr.median_err_after_cm / step_cm,
@@ -142,7 +145,7 @@ def localize(model: pl.DataFrame, labels: pl.DataFrame, train_truth: pl.DataFram
     metrics = pl.DataFrame(rows, schema={"case": pl.String, "section": pl.Int32, "n_steps": pl.Int32,
                                          "period": pl.Int32, "true_period": pl.Float64,
                                          "period_err_pct": pl.Float64, "step_cm": pl.Float64,
-                                         "resets": pl.Int32, "t_localize": pl.Int32,
+                                         "resets": pl.Int32, "t_localize": pl.Int32, "t_first": pl.Int32,
                                          "median_err_cm": pl.Float64, "mean_err_cm": pl.Float64,
                                          "median_err_steps": pl.Float64, "frac_under_tol": pl.Float64})
     steps_df = pl.concat(steps)

@@ -73,19 +73,20 @@ def perimeter_report(metrics_a: list[Item], metrics_b: list[Item], metrics_c: li
         "",
         "Period: L found by Algorithm 3 vs the true mean loop period of the training steps (from truth).",
         "Errors are along the perimeter, after localization (tolerance in the localize params);",
+        "t_loc = first step after which the error stays under the tolerance; t_first = first step under it.",
         "'2-step bound' = the travel of 2 control steps. Thesis values for comparison (not computed here):",
         "time to localize 50-200 steps, 6 resets with discrete emissions (6.6), 0 with von Mises (6.8).",
         "",
-        "| " + " | ".join(keys) + " | case | section | steps | L | true L | err % | resets | t_loc | "
+        "| " + " | ".join(keys) + " | case | section | steps | L | true L | err % | resets | t_loc | t_first | "
         "median cm | mean cm | median steps | <= 2 steps |",
-        "|" + "---|" * (len(keys) + 12),
+        "|" + "---|" * (len(keys) + 13),
     ]
     m = m.sort(keys + ["case", "section"])
     for r in m.iter_rows(named=True):
         ok = r["median_err_steps"] is not None and r["median_err_steps"] <= 2.0
         lines.append("| " + " | ".join(str(r[k]) for k in keys) + f" | {r['case']} | {r['section']} | "
                      f"{r['n_steps']} | {r['period']} | {_fmt(r['true_period'])} | {_fmt(r['period_err_pct'], 2)} | "
-                     f"{r['resets']} | {_fmt(r['t_localize'])} | {_fmt(r['median_err_cm'])} | "
+                     f"{r['resets']} | {_fmt(r['t_localize'])} | {_fmt(r['t_first'])} | {_fmt(r['median_err_cm'])} | "
                      f"{_fmt(r['mean_err_cm'])} | {_fmt(r['median_err_steps'], 2)} | {'yes' if ok else 'no'} |")
     table = "\n".join(lines) + "\n"
     summary = m.select(LOCALIZATION_METRICS.arrow.names)

@@ -62,15 +62,17 @@ def _example():
     params=[
         Param("train_steps", int, default=0, ge=0, doc="use the first N steps (0 = the whole trace)"),
         Param("n_dirs", int, default=8, ge=2, doc="compass directions"),
+        Param("partial", bool, default=False,
+              doc="also compare the incomplete last repetition (default: Algorithm 3 as written, n full rows)"),
     ],
     outputs={"curve": Table(PERIOD_CURVE), "summary": Json(), "plot": Figure()},
     example=_example,
 )
-def period_search(trace: pl.DataFrame, *, train_steps: int, n_dirs: int) -> dict:
+def period_search(trace: pl.DataFrame, *, train_steps: int, n_dirs: int, partial: bool) -> dict:
     """Loop period L = argmin D(l) of a compass trace (Algorithm 3), bounded by the direction counter."""
     o = compass_obs(trace, train_steps, "stage 'period_search', input 'trace'")
     try:
-        res = search(o, n_dirs=n_dirs)
+        res = search(o, n_dirs=n_dirs, partial=partial)
     except ValueError as e:
         raise InputError(f"stage 'period_search', input 'trace': {e}") from None
     curve = pl.DataFrame({"lag": res.lags.astype(np.int32), "D": res.D, "best": res.lags == res.period})

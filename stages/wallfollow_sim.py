@@ -13,7 +13,7 @@ per control step each:
 
 Ground truth (pose, arc-length position on the traced contour, and the contour's length
 ``perimeter_m``) goes only to the ``truth`` table (schema TRUTH), never into the log.
-Worlds are polygons from the config: ``worlds = "@sources.wallfollow_worlds"`` (a table of ``{vertices, field_seed}``)
+Worlds are polygons from the config: ``worlds = "@worlds.wallfollow"`` (a table of ``{vertices, field_seed}``)
 and ``world = "office5"`` picks one; without ``worlds`` the built-in polygons are used.
 """
 
@@ -91,7 +91,7 @@ def wallfollow_log(res, robot: RobotParams, seed: int) -> bytes:
         Param("world", str, default="office5", doc="world name: a key of `worlds` (or a built-in polygon)"),
         Param("worlds", dict, default={}, check=_check_worlds,
               doc='world polygons {name = {vertices = [[x, y], ...] (m), field_seed}}, '
-                  'usually "@sources.wallfollow_worlds"'),
+                  'usually "@worlds.wallfollow"'),
         Param("speed", str, default="v9", choices=tuple(SPEEDS), doc="Table 6.1 column: v9 (290 ms) or v13 (100 ms)"),
         Param("steps", int, default=2000, ge=2, doc="control steps simulated"),
         Param("seed", int, default=0, ge=0, doc="noise seed of the run (the world's field has its own seed)"),

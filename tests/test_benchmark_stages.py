@@ -116,3 +116,14 @@ def test_source_ingest_roundtrip(project):
             assert np.array_equal(np.bincount(df["episode"].to_numpy()), tr.lengths)
             found = True
     assert found
+
+
+@pytest.mark.parametrize("name", ["benchmark_world", "evaluate_planners", "benchmark_true_model",
+                                  "true_model_baseline", "random_baseline", "benchmark_tables"])
+def test_stage_contract(name, tmp_path):
+    from statemerge.pipeline import REGISTRY
+    from statemerge.pipeline.execute import load_registry
+    from statemerge.pipeline.testing import check_stage
+
+    load_registry(["statemerge.registry"])
+    check_stage(REGISTRY[name], tmp_path, ["statemerge.registry"])

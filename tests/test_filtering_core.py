@@ -94,3 +94,19 @@ def test_b0_and_validation():
     np.testing.assert_allclose(r.beliefs[1][[3, 4]], [0.5, 0.5])
     with pytest.raises(ValueError):
         filter_beliefs(band, E, np.array([0, 2]))
+
+
+def test_unnormalised_offsets_are_wrapped():
+    rng = np.random.default_rng(3)
+    K = 7
+    vals = rng.random((1, 2, K))
+    vals /= vals.sum(axis=1, keepdims=True)
+    far = Band(offsets=np.array([K + 1, -2 * K]), values=vals)  # same as offsets (1, 0)
+    near = Band(offsets=np.array([1, 0]), values=vals)
+    E = rng.random((K, 3))
+    E /= E.sum(axis=1, keepdims=True)
+    obs = rng.integers(0, 3, 100)
+    a = filter_beliefs(far, E, obs, return_beliefs=True)
+    b = filter_dense(near, E, obs)
+    assert np.max(np.abs(a.beliefs - b.beliefs)) <= 1e-12
+    np.testing.assert_allclose(far.dense(), near.dense())

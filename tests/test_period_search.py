@@ -104,3 +104,23 @@ def test_period_search_is_fast_on_1500():
     res = period_search(o, l_min=375, l_max=500, n_loops=3)
     assert res.period == 424
     assert time.perf_counter() - t0 < 0.5   # the bench checks the 50 ms target; this is a loose guard
+
+
+@pytest.mark.parametrize("n", [2, 3, 9])
+def test_partial_repetition_matches_brute_force(n):
+    rng = np.random.default_rng(3)
+    o = rng.integers(0, 8, size=n * 13 + 7)
+    lags = np.arange(9, 14)
+    ref = []
+    for l in lags:
+        tot = cnt = 0
+        for k in range(l):
+            idx = [i * l + k for i in range(n + 1) if i * l + k < len(o)]
+            for a in range(len(idx)):
+                for b in range(a + 1, len(idx)):
+                    tot += circular_distance(o[idx[a]], o[idx[b]])
+                    cnt += 1
+        ref.append(tot / (2 * cnt))
+    assert np.allclose(mismatch(o, lags, n, partial=True), ref, rtol=0, atol=1e-12)
+    # without the partial row it is Algorithm 3's normalisation exactly
+    assert np.allclose(mismatch(o, lags, n), [_brute(o, l, n) for l in lags], rtol=0, atol=1e-12)

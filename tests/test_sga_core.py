@@ -80,3 +80,19 @@ def test_step_to_impossible_model_is_undone():
     res = sga(obs, act, None, 4, eta=50.0, n_restarts=3, max_iter=50, seed=1)
     assert all(np.all(np.isfinite(h)) for h in res.histories)
     assert np.isfinite(log_likelihood(res.model, obs, act, None))
+
+
+def test_fully_observable_converges_to_counts():
+    """With identity emissions fixed, log L = sum log T over the transitions (concave): projected
+    ascent must reach its maximiser, the counting estimate."""
+    rng = np.random.default_rng(8)
+    K, A = 3, 2
+    states = rng.integers(0, K, 300)
+    act = rng.integers(0, A, 300)
+    act[-1] = -1
+    init = POMDP(T=np.full((A, K, K), 1.0 / K), E=np.eye(K), pi=np.full(K, 1.0 / K))
+    res = sga(states, act, None, K, init=init, fit_emissions=False, fit_pi=False, eta=0.05, max_iter=3000,
+              tol=1e-12)
+    counts = np.zeros((A, K, K))
+    np.add.at(counts, (act[:-1], states[:-1], states[1:]), 1.0)
+    np.testing.assert_allclose(res.model.T, counts / counts.sum(axis=2, keepdims=True), atol=2e-3)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from statemerge.algorithms import smtc, smtc_fast
 
 
@@ -42,12 +41,15 @@ def _check(obs, act, lengths, ks):
 def traces(draw):
     size = draw(st.sampled_from(["tiny", "small", "small", "medium", "large"]))
     lo, hi = {"tiny": (2, 12), "small": (12, 150), "medium": (150, 800), "large": (800, 3000)}[size]
-    n = draw(st.integers(lo, hi))
+    # N from a drawn seed: spreads sizes over the class (hypothesis would favour its boundaries)
+    n = int(np.random.default_rng(draw(st.integers(0, 2**31))).integers(lo, hi + 1))
+    # a single action makes long exact repeats, where the reference (Algorithm 1) is O(N^3): small N only
+    n_act = draw(st.integers(1 if n <= 150 else 2, 3))
     return (draw(st.integers(0, 2**31)), n, draw(st.integers(1, 12)), draw(st.integers(1, 4)),
-            draw(st.integers(1, 3)), draw(st.integers(1, 8)), draw(st.sampled_from([0.0, 0.0, 0.05, 1.0])))
+            n_act, draw(st.integers(1, 8)), draw(st.sampled_from([0.0, 0.0, 0.05, 1.0])))
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 @given(traces(), st.lists(st.integers(1, 40), min_size=1, max_size=3))
 def test_fast_equals_reference(params, ks):
     obs, act, lengths = world_trace(*params)
