@@ -403,6 +403,12 @@ def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> P
         w: dict[str, tuple[str, str] | ExternalFile | None] = {}
         for slot, inp in sd.inputs.items():
             ref = given.get(slot)
+            if ref is False:  # explicitly unwired
+                if not inp.optional:
+                    raise ConfigError(f"{nwhere}.inputs.{slot}: false leaves the input unwired, but stage "
+                                      f"'{sd.name}' requires '{slot}'")
+                w[slot] = None
+                continue
             if ref is None:
                 cands = [(m, o) for m in nodes_spec if m != n for o, t in (out_types(m) or {}).items()
                          if _compatible(inp.type, t)]
@@ -419,7 +425,8 @@ def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> P
                                       f"choose one with inputs = {{{slot} = \"node.output\"}}")
                 continue
             if not isinstance(ref, str):
-                raise ConfigError(f"{nwhere}.inputs.{slot}: expected \"node.output\" or \"file:path\", got {ref!r}")
+                raise ConfigError(f"{nwhere}.inputs.{slot}: expected \"node.output\", \"file:path\" or false, "
+                                  f"got {ref!r}")
             if ref.startswith("file:"):
                 if inp.type is not FILE:
                     raise ConfigError(f"{nwhere}.inputs.{slot}: a file: input needs a FILE slot, "

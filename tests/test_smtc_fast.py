@@ -77,3 +77,26 @@ def test_fast_is_deterministic_and_skips_quadratic_memory():
     a = smtc.cluster(obs, act, lengths, 30, "cbf")
     b = smtc.cluster(obs, act, lengths, 30, "cbf")
     assert np.array_equal(a, b) and a.max() == 29
+
+
+def test_forward_rmq_path_gives_the_same_candidates():
+    # Long exact repeats switch the contradiction test from direct walks to a forward-LCP range-minimum
+    # query; both must give the same candidate edges.
+    for seed, n_act in ((1, 1), (2, 2), (5, 3)):
+        obs, act, lengths = world_trace(seed, 400, 5, 2, n_act, 3, 0.0)
+        for variant in ("b", "cbf"):
+            a = smtc_fast._candidate_arrays(obs, act, lengths, variant)
+            b = smtc_fast._candidate_arrays(obs, act, lengths, variant, force_rmq=True)
+            assert all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def test_periodic_trace_long_repeats():
+    # One action in a 4-cycle: every same-phase pair matches to the end of the trace.
+    n = 300
+    obs, act, lengths = np.arange(n) % 4, np.zeros(n, dtype=np.int64), np.array([n])
+    act[-1] = -1
+    _check(obs, act, lengths, [1, 4, 9])
+    tm: dict = {}
+    smtc_fast.fast_cluster(np.arange(6000) % 4, np.r_[np.zeros(5999, int), -1], np.array([6000]), 4,
+                           timings=tm)
+    assert tm["forward_rmq"]
