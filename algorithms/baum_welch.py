@@ -21,6 +21,7 @@ from typing import Protocol
 
 import numba
 import numpy as np
+
 from statemerge.algorithms.pomdp import POMDP, episode_bounds
 
 __all__ = [

@@ -11,6 +11,7 @@ first percept). If even that leaves no mass (no state emits the percept) it stay
 from __future__ import annotations
 
 import numpy as np
+
 from statemerge.algorithms.pomdp import POMDP
 
 __all__ = ["initial", "update", "filter_beliefs"]

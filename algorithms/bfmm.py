@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
 from statemerge.algorithms.smtc import check_trace, relabel_first_appearance, valid_transitions
 
 __all__ = ["merge", "log_likelihood"]

@@ -8,6 +8,7 @@ E[s, o] from the observations, pi[s] from the labels of the episodes' first step
 from __future__ import annotations
 
 import numpy as np
+
 from statemerge.algorithms.pomdp import POMDP, episode_bounds, transitions
 
 __all__ = ["estimate_by_counting", "count_arrays"]

@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from statemerge.algorithms import belief as bel
 from statemerge.algorithms.planners import PLANNERS, Planner, goal_reward, make_planner, q_values
 from statemerge.algorithms.pomdp import POMDP

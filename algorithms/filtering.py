@@ -2,7 +2,9 @@
 
 The ring HMMs of Chapter 6 have K ~ 400-600 states and each state only stays, advances or
 skips, so ``T[a]`` is cyclically banded: ``T[a, s, (s + d) mod K] != 0`` only for a few offsets
-``d``.  A dense update costs K^2 per step; the banded one costs D*K and runs in numba.
+``d``.  A dense update costs K^2 per step; the banded one costs D*K and runs in numba.  With
+emission tables that have zeros (as learned ones do) a localised belief is non-zero on a few
+states only; the filter then tracks that support and visits only it (see ``_filter_band``).
 
 Semantics (shared with the dense reference :func:`filter_dense`):
 
@@ -12,6 +14,8 @@ Semantics (shared with the dense reference :func:`filter_dense`):
   conditioned on that observation, as in thesis 6.2 where the lost robot reports state 0) and
   the reset is counted.  Episode starts are not resets.
 * The reported most likely state is the argmax of ``b_t``, ties to the lowest index.
+* :func:`filter_beliefs` sets belief entries below 1e-200 to 0 (subnormal arithmetic is ~100x
+  slower); it agrees with :func:`filter_dense` to far better than 1e-12.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+
 from statemerge.algorithms.pomdp import POMDP, episode_bounds
 
 __all__ = ["Band", "FilterResult", "to_band", "ring_band", "filter_beliefs", "filter_dense"]
@@ -84,32 +89,82 @@ def ring_band(K: int, p_stay: float, p_advance: float, p_skip: float) -> Band:
 @dataclass
 class FilterResult:
     """states (N,) argmax belief per step; n_resets; reset (N,) bool (steps that reset);
-    beliefs (N, K) when requested, else None; final (K,) the last belief."""
+    beliefs (N, K) when requested, else None; final (K,) the last belief; n_sparse_steps: steps
+    computed on the tracked support only (0 for the dense reference)."""
 
     states: np.ndarray
     n_resets: int
     reset: np.ndarray
     final: np.ndarray
     beliefs: np.ndarray | None = None
+    n_sparse_steps: int = 0
+
+
+# Belief entries below this (relative to a normalised belief) are set to 0: subnormal floats make
+# every operation ~100x slower, and exact zeros feed the support tracking.  The change to the
+# belief is < 1e-200 per entry; only an observation with predictive probability < K * 1e-200
+# could turn into a reset that the exact filter would not make.
+_FLUSH = 1e-200
+
+
+@numba.njit(cache=True, nogil=True)
+def _cyclic_support(cur):  # pragma: no cover - numba
+    """(lo, length) of the shortest cyclic interval holding every non-zero of cur; (0, 0) if none."""
+    K = cur.shape[0]
+    f = -1
+    for j in range(K):
+        if cur[j] != 0.0:
+            f = j
+            break
+    if f < 0:
+        return 0, 0
+    gap = 0
+    start = f
+    run = 0
+    for m in range(1, K + 1):
+        j = f + m
+        if j >= K:
+            j -= K
+        if cur[j] == 0.0:
+            run += 1
+        else:
+            if run > gap:
+                gap = run
+                start = j
+            run = 0
+    return start, K - gap
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def _filter_band(offs, bandT, Et, b0, obs, act, starts, lengths, pad_lo, pad_hi,
-                 states, resets, beliefs, store, final):  # pragma: no cover - numba
+                 states, resets, beliefs, store, final, track):  # pragma: no cover - numba
     """Banded forward filter. ``bandT[a, d, j] = P(j | j - offs[d], a)`` (indexed by target).
 
     The belief lives unnormalised in ``X[buf, pad_lo: pad_lo + K]`` with wrap-around copies on
     both sides, so every shifted read is a contiguous slice (which LLVM vectorises); two buffers
-    alternate.  The normaliser of step t is folded into step t+1's update.  With D <= 3 offsets
-    prediction and update are one fused pass (missing offsets are padded with zero weights by
-    the caller); otherwise D + 1 passes.  Then one branch-free pass finds the argmax.
+    alternate.  The normaliser of step t is folded into step t+1's update.
+
+    Full step: with D == 3 offsets prediction and update are one fused vectorised pass (fewer
+    offsets are padded with zero weights by the caller), otherwise D + 1 passes; then one
+    branch-free pass finds the argmax.
+
+    Support tracking (``track``): each buffer remembers a cyclic interval outside which its belief
+    is exactly 0.  Emission tables with zeros (learned ones, thesis 6.2) keep a localised belief's
+    support to a few states, and the next support lies within the old one widened by the band
+    (max offset - min offset).  While that is at most K / 4 states the step only visits it (a
+    scalar loop), so its cost no longer grows with K.  Results are the same either way.
     """
     A, D, K = bandT.shape
     W = pad_lo + K + pad_hi
     X = np.zeros((2, W))
+    win_lo = np.zeros(2, dtype=np.int64)
+    win_len = np.full(2, K, dtype=np.int64)  # conservative: everything may be non-zero
+    omin = offs.min()
+    spread = offs.max() - omin
     pred = np.empty(K)
     inv = 1.0
     n_resets = 0
+    n_sparse = 0
     buf = 0
     cur = X[0, pad_lo: pad_lo + K]
     for e in range(starts.shape[0]):
@@ -120,58 +175,111 @@ def _filter_band(offs, bandT, Et, b0, obs, act, starts, lengths, pad_lo, pad_hi,
             tot = 0.0
             mx = 0.0
             src = X[buf]
+            sb = buf
             buf = 1 - buf
             dst = X[buf]
             cur = dst[pad_lo: pad_lo + K]
-            if t == s0:
-                for j in range(K):
-                    v = b0[j] * eo[j]
-                    cur[j] = v
-                    tot += v
-                    mx = max(mx, v)
-            elif D == 3:
+            new_lo = 0
+            new_len = K
+            L2 = win_len[sb] + spread
+            if track and t > s0 and 4 * L2 <= K:
+                # Sparse step: clear this buffer's stale support, then visit the widened window.
+                n_sparse += 1
+                lo_d = win_lo[buf]
+                for m in range(win_len[buf]):
+                    j = lo_d + m
+                    if j >= K:
+                        j -= K
+                    cur[j] = 0.0
+                lo2 = (win_lo[sb] + omin) % K
                 a = act[t - 1]
-                e0 = src[pad_lo - offs[0]: pad_lo - offs[0] + K]
-                e1 = src[pad_lo - offs[1]: pad_lo - offs[1] + K]
-                e2 = src[pad_lo - offs[2]: pad_lo - offs[2] + K]
-                w0 = bandT[a, 0]
-                w1 = bandT[a, 1]
-                w2 = bandT[a, 2]
-                for j in range(K):
-                    v = (e0[j] * w0[j] + e1[j] * w1[j] + e2[j] * w2[j]) * eo[j] * inv
+                first = -1
+                last = -1
+                best = K
+                for m in range(L2):
+                    j = lo2 + m
+                    if j >= K:
+                        j -= K
+                    acc = 0.0
+                    for d in range(D):
+                        acc += src[pad_lo + j - offs[d]] * bandT[a, d, j]
+                    v = acc * eo[j] * inv
+                    v = v if v >= _FLUSH else 0.0
                     cur[j] = v
-                    tot += v
-                    mx = max(mx, v)
+                    if v != 0.0:
+                        if first < 0:
+                            first = m
+                        last = m
+                        tot += v
+                        if v > mx or (v == mx and j < best):
+                            mx = v
+                            best = j
+                if first >= 0:
+                    new_lo = (lo2 + first) % K
+                    new_len = last - first + 1
             else:
-                a = act[t - 1]
-                w = bandT[a, 0]
-                ed = src[pad_lo - offs[0]: pad_lo - offs[0] + K]
-                for j in range(K):
-                    pred[j] = ed[j] * w[j]
-                for d in range(1, D):
-                    w = bandT[a, d]
-                    ed = src[pad_lo - offs[d]: pad_lo - offs[d] + K]
+                nnz = 0
+                if t == s0:
                     for j in range(K):
-                        pred[j] += ed[j] * w[j]
+                        v = b0[j] * eo[j]
+                        v = v if v >= _FLUSH else 0.0
+                        cur[j] = v
+                        tot += v
+                        mx = max(mx, v)
+                        nnz += v != 0.0
+                elif D == 3:
+                    a = act[t - 1]
+                    e0 = src[pad_lo - offs[0]: pad_lo - offs[0] + K]
+                    e1 = src[pad_lo - offs[1]: pad_lo - offs[1] + K]
+                    e2 = src[pad_lo - offs[2]: pad_lo - offs[2] + K]
+                    w0 = bandT[a, 0]
+                    w1 = bandT[a, 1]
+                    w2 = bandT[a, 2]
+                    for j in range(K):
+                        v = (e0[j] * w0[j] + e1[j] * w1[j] + e2[j] * w2[j]) * eo[j] * inv
+                        v = v if v >= _FLUSH else 0.0
+                        cur[j] = v
+                        tot += v
+                        mx = max(mx, v)
+                        nnz += v != 0.0
+                else:
+                    a = act[t - 1]
+                    w = bandT[a, 0]
+                    ed = src[pad_lo - offs[0]: pad_lo - offs[0] + K]
+                    for j in range(K):
+                        pred[j] = ed[j] * w[j]
+                    for d in range(1, D):
+                        w = bandT[a, d]
+                        ed = src[pad_lo - offs[d]: pad_lo - offs[d] + K]
+                        for j in range(K):
+                            pred[j] += ed[j] * w[j]
+                    for j in range(K):
+                        v = pred[j] * eo[j] * inv
+                        v = v if v >= _FLUSH else 0.0
+                        cur[j] = v
+                        tot += v
+                        mx = max(mx, v)
+                        nnz += v != 0.0
+                # First index of the maximum, branch-free so that it vectorises.
+                best = K
                 for j in range(K):
-                    v = pred[j] * eo[j] * inv
-                    cur[j] = v
-                    tot += v
-                    mx = max(mx, v)
+                    best = min(best, j if cur[j] == mx else K)
+                if track and 0 < nnz and 4 * nnz <= K:
+                    new_lo, new_len = _cyclic_support(cur)
             if not (tot > 0.0):
                 # Impossible observation: lost; restart from uniform.
                 u = 1.0 / K
                 for j in range(K):
                     cur[j] = u
                 tot = 1.0
-                mx = u
+                best = 0
+                new_lo = 0
+                new_len = K
                 resets[t] = True
                 n_resets += 1
+            win_lo[buf] = new_lo
+            win_len[buf] = new_len
             inv = 1.0 / tot
-            # First index of the maximum, branch-free so that it vectorises.
-            best = K
-            for j in range(K):
-                best = min(best, j if cur[j] == mx else K)
             states[t] = best
             if store:
                 for j in range(K):
@@ -182,7 +290,7 @@ def _filter_band(offs, bandT, Et, b0, obs, act, starts, lengths, pad_lo, pad_hi,
                 dst[pad_lo + K + j] = dst[pad_lo + j]
     for j in range(K):
         final[j] = cur[j] * inv
-    return n_resets
+    return n_resets, n_sparse
 
 
 def _inputs(T, E, obs, act, lengths):
@@ -209,11 +317,14 @@ def _inputs(T, E, obs, act, lengths):
 
 def filter_beliefs(T: Band | np.ndarray | POMDP, E: np.ndarray | None, obs: np.ndarray,
                    act: np.ndarray | None = None, lengths: np.ndarray | None = None,
-                   b0: np.ndarray | None = None, return_beliefs: bool = False) -> FilterResult:
+                   b0: np.ndarray | None = None, return_beliefs: bool = False,
+                   track_support: bool = True) -> FilterResult:
     """Filter a trace; ``T`` is a :class:`Band`, a dense (A, K, K) array (its band is
     extracted) or a POMDP (then ``E`` may be None).  ``E`` (K, O).  ``act=None``: an HMM.
 
     ``return_beliefs`` stores the full (N, K) belief array (N*K*8 bytes: keep N small).
+    ``track_support`` skips the states whose belief is exactly 0 (same results; False forces a
+    full pass every step, e.g. to measure the worst case).
     """
     band, E, obs, act, lengths, bounds = _inputs(T, E, obs, act, lengths)
     K = band.n_states
@@ -236,10 +347,10 @@ def filter_beliefs(T: Band | np.ndarray | POMDP, E: np.ndarray | None, obs: np.n
     resets = np.zeros(N, dtype=bool)
     beliefs = np.empty((N, K) if return_beliefs else (0, K))
     final = np.zeros(K)
-    n = _filter_band(offs, bandT, np.ascontiguousarray(E.T), b0, obs, act, bounds[:-1].copy(), lengths,
-                     pad_lo, pad_hi, states, resets, beliefs, return_beliefs, final)
+    n, n_sparse = _filter_band(offs, bandT, np.ascontiguousarray(E.T), b0, obs, act, bounds[:-1].copy(), lengths,
+                     pad_lo, pad_hi, states, resets, beliefs, return_beliefs, final, track_support)
     return FilterResult(states=states, n_resets=int(n), reset=resets, final=final,
-                        beliefs=beliefs if return_beliefs else None)
+                        beliefs=beliefs if return_beliefs else None, n_sparse_steps=int(n_sparse))
 
 
 def filter_dense(T: np.ndarray | Band | POMDP, E: np.ndarray | None, obs: np.ndarray,

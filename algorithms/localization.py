@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from statemerge.algorithms.filtering import filter_beliefs
 from statemerge.algorithms.pomdp import POMDP
 

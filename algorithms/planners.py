@@ -29,6 +29,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+
 from statemerge.algorithms.pomdp import POMDP
 
 __all__ = [

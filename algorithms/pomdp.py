@@ -135,6 +135,7 @@ def transitions(act: np.ndarray, lengths: np.ndarray) -> np.ndarray:
 def to_table(model: POMDP):
     """The model as a pyarrow Table of schema ``pomdp_model`` (see schemas/model.py)."""
     import pyarrow as pa
+
     from statemerge.schemas.model import MODEL
 
     rows: dict[str, list] = {"kind": [], "a": [], "i": [], "j": [], "p": [], "label": []}

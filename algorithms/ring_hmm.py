@@ -11,6 +11,7 @@ The result is an HMM as a :class:`~statemerge.algorithms.pomdp.POMDP` with one a
 from __future__ import annotations
 
 import numpy as np
+
 from statemerge.algorithms.pomdp import POMDP
 from statemerge.algorithms.vonmises import vonmises_emissions
 

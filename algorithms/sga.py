@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from statemerge.algorithms.baum_welch import (
     DiscreteEmission,
     Emission,

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
 from statemerge.algorithms.smtc import (
     check_trace,
     relabel_first_appearance,

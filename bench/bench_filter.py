@@ -59,15 +59,24 @@ def _numpy_filter(obs, E, predict):
 
 
 def setup(impl: str, n: int, n_world: int | None = None, seed: int = 0):
-    """A callable that filters the first n steps of the n_world-step benchmark trace with ``impl``."""
+    """A callable that filters the first n steps of the n_world-step benchmark trace with ``impl``.
+
+    ``ours`` (support tracking on), ``ours_full`` (a full pass every step), ``ours_smoothed``
+    (emissions + 1e-3, renormalised: no exact zeros, so no support to track), or a numpy baseline.
+    """
     band, E, obs, states = ring_world(n_world or n, seed)
     obs, states = obs[:n], states[:n]
-    if impl == "ours":
+    if impl.startswith("ours"):
         from statemerge.algorithms.filtering import filter_beliefs
 
+        if impl == "ours_smoothed":
+            E = (E + 1e-3) / (E + 1e-3).sum(axis=1, keepdims=True)
+        track = impl != "ours_full"
+
         def run():
-            r = filter_beliefs(band, E, obs)
-            return {"n_resets": r.n_resets, "accuracy": float(np.mean(r.states == states))}
+            r = filter_beliefs(band, E, obs, track_support=track)
+            return {"n_resets": r.n_resets, "accuracy": float(np.mean(r.states == states)),
+                    "sparse": r.n_sparse_steps / len(obs)}
 
         return run
     T = band.dense()[0]
@@ -113,32 +122,46 @@ def accuracy_check(n: int = 5000) -> tuple[float, int, int]:
 def run(quick: bool = False) -> Section:
     n_ours = 10**5 if quick else 10**6
     n_base = 2000 if quick else 20000
-    ours = measure("bench.bench_filter:setup", {"impl": "ours", "n": n_ours}, repeats=REPEATS, warmup=1)
-    ours_rate = n_ours / ours.median
-    rows = [["statemerge `filter_beliefs` (banded, numba)", f"{n_ours:.0e}".replace("e+0", "e"),
-             fmt(ours.median), fmt(ours_rate), "1.00x", f"{ours.peak_rss_mib:.0f}",
-             ours.info["n_resets"], f"{ours.info['accuracy']:.3f}"]]
+    rows = []
+    rates = {}
+    for impl, label in (("ours", "statemerge `filter_beliefs` (default: banded + support tracking)"),
+                        ("ours_full", "statemerge, `track_support=False` (full banded pass every step)"),
+                        ("ours_smoothed", "statemerge, emissions smoothed (+1e-3: no exact zeros)")):
+        m = measure("bench.bench_filter:setup", {"impl": impl, "n": n_ours}, repeats=REPEATS, warmup=1)
+        rates[impl] = n_ours / m.median
+        rows.append([label, f"{n_ours:.0e}".replace("e+0", "e"), fmt(m.median), fmt(rates[impl]), "-",
+                     f"{m.peak_rss_mib:.0f}", m.info["n_resets"], f"{m.info['accuracy']:.3f}",
+                     f"{m.info['sparse']:.1%}"])
     for impl, label in (("dense", "numpy dense matrix-vector"), ("csr", "scipy CSR"),
                         ("banded", "numpy banded slicing")):
         m = measure("bench.bench_filter:setup", {"impl": impl, "n": n_base, "n_world": n_ours},
                     repeats=REPEATS, warmup=0)
         rate = n_base / m.median
         rows.append([label, f"{n_base:.0e}".replace("e+0", "e"), fmt(m.median), fmt(rate),
-                     f"{ours_rate / rate:.0f}x", f"{m.peak_rss_mib:.0f}", m.info["n_resets"],
-                     f"{m.info['accuracy']:.3f}"])
+                     f"{rates['ours'] / rate:.0f}x / {rates['ours_full'] / rate:.0f}x", f"{m.peak_rss_mib:.0f}",
+                     m.info["n_resets"], f"{m.info['accuracy']:.3f}", "-"])
     err, r_fast, r_dense = accuracy_check()
-    met = ours_rate >= 1e6
+    met = rates["ours"] >= 1e6
+
+    def verdict(x: float) -> str:
+        return "meets" if x >= 1e6 else "**misses**"
+
     body = f"""
 Target (issue 5): >= 10^6 steps/s for a K = {K} ring with stay/advance/skip transitions
-({P_STAY}/{P_ADV}/{P_SKIP}); {N_SYMBOLS} symbols, 3 possible per state; {CORRUPT:.1%} of the symbols
-corrupted (impossible observations reset the belief to uniform). Median of {REPEATS} runs over the
-whole trace, each implementation in its own subprocess; the output is the most likely state of every
-step. Baselines run on the first {n_base} steps of the same trace.
+({P_STAY}/{P_ADV}/{P_SKIP}); {N_SYMBOLS} symbols, 3 possible per state (learned emission tables have
+zeros, thesis 6.2); {CORRUPT:.1%} of the symbols corrupted (impossible observations reset the belief to
+uniform). Median of {REPEATS} runs over the whole trace, each implementation in its own subprocess;
+the output is the most likely state of every step. Baselines are plain numpy loops with the same
+semantics on the first {n_base} steps of the same trace.
 
-{md_table(["implementation", "steps", "s (median)", "steps/s", "ours is faster by", "peak RSS MiB",
-           "resets", "argmax = true state"], rows)}
+{md_table(["implementation", "steps", "s (median)", "steps/s", "ours (default / full pass) is faster by",
+           "peak RSS MiB", "resets", "argmax = true state", "steps on the tracked support"], rows)}
 
-Target {'met' if met else '**missed**'}: {fmt(ours_rate)} steps/s.
+Target {'met' if met else '**missed**'}: {fmt(rates['ours'])} steps/s with the default filter. Once
+localised, the belief is non-zero on a few states only, so the default filter visits just those
+(plus the band width); the full banded pass every step {verdict(rates['ours_full'])} the target at
+{fmt(rates['ours_full'])} steps/s, and with all-positive (smoothed) emissions, where there is no
+support to track, it runs at {fmt(rates['ours_smoothed'])} steps/s ({verdict(rates['ours_smoothed'])} it).
 
 Agreement with the dense reference `filter_dense` on 5000 steps with extra impossible symbols:
 max |belief difference| = {err:.1e} (requirement <= 1e-12); resets {r_fast} (banded) vs {r_dense} (dense).

@@ -69,6 +69,7 @@ def make_log(n: int) -> Path:
 def raw_loop(path: Path, log_time_order: bool = True) -> int:
     """The baseline: iterate and decode every message with mcap's reader and decoder factories."""
     from mcap.reader import make_reader
+
     from statemerge.datasets.mcap_io import decoder_factories
 
     factories = decoder_factories()

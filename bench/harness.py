@@ -31,7 +31,7 @@ from importlib import import_module, metadata
 from pathlib import Path
 
 __all__ = ["Section", "Measurement", "Timing", "time_callable", "measure", "machine_info",
-           "md_table", "fmt", "write_benchmarks", "REPO"]
+           "md_table", "fmt", "write_benchmarks", "load_average", "REPO"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -207,10 +207,20 @@ def md_table(headers: list[str], rows: list[list[object]]) -> str:
     return "\n".join(out)
 
 
+def load_average() -> str:
+    """The 1/5/15-minute load averages (other processes on a shared machine slow every figure)."""
+    try:
+        return " / ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "?"
+
+
 def write_benchmarks(sections: list[Section], path: Path, command: str, total_seconds: float,
-                     quick: bool) -> str:
-    """Rewrite ``path`` from the sections; returns the text."""
+                     quick: bool, extra: dict[str, str] | None = None) -> str:
+    """Rewrite ``path`` from the sections (``extra`` rows go into the machine table); returns the text."""
     mi = machine_info()
+    mi.update(extra or {})
+    mi["load average 1/5/15 min, at the end"] = load_average()
     parts = [
         "# Benchmarks",
         "",

@@ -23,7 +23,7 @@ import time
 import traceback
 from pathlib import Path
 
-from bench.harness import REPO, Section, write_benchmarks
+from bench.harness import REPO, Section, load_average, write_benchmarks
 
 
 def discover() -> list[str]:
@@ -50,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is None:
         args.out = str(REPO / ("bench/last_run.md" if (args.quick or args.only) else "BENCHMARKS.md"))
     sections: list[Section] = []
+    load_start = load_average()
     failed = False
     t_all = time.perf_counter()
     for name in names:
@@ -68,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         sections += got
         print(f"[bench] {name} done in {dt:.0f} s", file=sys.stderr, flush=True)
     cmd = "python -m bench.run_all" + (" --quick" if args.quick else "") + (f" --only {args.only}" if args.only else "")
-    write_benchmarks(sections, Path(args.out), cmd, time.perf_counter() - t_all, args.quick)
+    write_benchmarks(sections, Path(args.out), cmd, time.perf_counter() - t_all, args.quick,
+                     extra={"load average 1/5/15 min, at the start": load_start})
     print(f"[bench] wrote {args.out}", file=sys.stderr)
     return 1 if failed else 0
 

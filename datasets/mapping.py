@@ -67,6 +67,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+
 from statemerge.datasets.mcap_io import (
     BadReadingError,
     McapInputError,

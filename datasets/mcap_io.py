@@ -41,6 +41,7 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Footer, McapRecord, Message, MessageIndex, Schema
 from mcap.serialization import stringify_record
 from mcap.stream_reader import StreamReader, breakup_chunk
+
 from statemerge.pipeline.errors import InputError
 
 __all__ = [

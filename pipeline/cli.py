@@ -14,6 +14,7 @@ import traceback
 from typing import Any
 
 import click
+
 from statemerge.pipeline.config import Config, Instance, Plan, build_plan, load_config
 from statemerge.pipeline.errors import ConfigError, StageFailed, StatemergeError, UsageError
 from statemerge.pipeline.execute import load_registry

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import pyarrow as pa
+
 from statemerge.pipeline.errors import SchemaError
 
 __all__ = ["TableSchema", "validate_table"]

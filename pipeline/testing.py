@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow.parquet as pq
+
 from statemerge.pipeline.config import Binding, Instance, Plan, instance_key, stage_code_version
 from statemerge.pipeline.errors import ParamError
 from statemerge.pipeline.params import Param

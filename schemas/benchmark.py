@@ -13,6 +13,7 @@ the thesis has none), and efficiency = mean / the oracle's mean for the same wor
 from __future__ import annotations
 
 import pyarrow as pa
+
 from statemerge.pipeline.schema import TableSchema
 
 ROWS = TableSchema(

@@ -16,6 +16,7 @@ empty rows recoverable.
 from __future__ import annotations
 
 import pyarrow as pa
+
 from statemerge.pipeline.schema import TableSchema
 
 MODEL = TableSchema(

@@ -22,6 +22,7 @@ from typing import Any
 
 import pyarrow as pa
 import pyarrow.compute as pc
+
 from statemerge.pipeline.schema import TableSchema
 
 _REQUIRED = ("episode", "step", "t_ns", "action", "obs", "reward")

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import polars as pl
+
 from statemerge.pipeline import InputError
 
 __all__ = ["TraceArrays", "trace_to_arrays", "obs_index", "action_index"]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import polars as pl
 import pyarrow as pa
+
 from statemerge.algorithms.baum_welch import MissingActionError, baum_welch, prepare, viterbi
 from statemerge.algorithms.pomdp import to_table
 from statemerge.pipeline import Input, InputError, Param, Table, TableSchema, stage

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import polars as pl
+
 from statemerge.algorithms.evaluation import random_baseline_exact, random_baseline_sim
 from statemerge.algorithms.pomdp import to_table
 from statemerge.datasets.benchmark_worlds import WORLD_NAMES, make_world

@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 import polars as pl
+
 from statemerge.algorithms.evaluation import cell_stats
 from statemerge.datasets.benchmark_worlds import DISPLAY_NAMES, WORLD_NAMES
 from statemerge.datasets.thesis_tables import TABLE_TITLES, thesis_value

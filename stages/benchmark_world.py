@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import polars as pl
+
 from statemerge.datasets.benchmark_worlds import WORLD_NAMES, make_world, sample_exploration
 from statemerge.datasets.mcap_writer import discrete_trace_mcap
 from statemerge.pipeline import Mcap, Param, Table, stage

@@ -6,6 +6,7 @@ Input: a TRACE.  Outputs: STATE_LABELS and the counted MODEL (labels per ``stage
 from __future__ import annotations
 
 import polars as pl
+
 from statemerge.algorithms.bfmm import merge
 from statemerge.pipeline import Input, Param, Table, stage
 from statemerge.schemas.model import MODEL, STATE_LABELS

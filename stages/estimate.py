@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import polars as pl
+
 from statemerge.pipeline import Input, InputError, Param, Table, stage
 from statemerge.schemas.model import MODEL, STATE_LABELS
 from statemerge.schemas.trace import TRACE

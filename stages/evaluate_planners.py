@@ -10,6 +10,7 @@ percept numbers / action labels (see algorithms/evaluation.py). Output: ROWS, on
 from __future__ import annotations
 
 import polars as pl
+
 from statemerge.algorithms.evaluation import evaluate_model
 from statemerge.algorithms.planners import PLANNERS
 from statemerge.algorithms.pomdp import from_table

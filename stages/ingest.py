@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
+
 from statemerge.datasets.mapping import check_mapping, ingest_source
 from statemerge.datasets.mcap_io import resolve_source
 from statemerge.datasets.mcap_writer import DISCRETE_MAPPING, discrete_trace_mcap

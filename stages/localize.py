@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import polars as pl
 import pyarrow as pa
+
 from statemerge.algorithms.localization import arc_distance, state_arc_map
 from statemerge.algorithms.localization import localize as track
 from statemerge.algorithms.pomdp import from_table

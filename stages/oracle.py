@@ -8,6 +8,7 @@ efficiency = learned reward / oracle reward.
 from __future__ import annotations
 
 import polars as pl
+
 from statemerge.pipeline import Input, Param, Table, stage
 from statemerge.schemas.model import MODEL
 from statemerge.schemas.trace import TRACE, TRUTH

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import polars as pl
+
 from statemerge.pipeline import Figure, Input, Item, Table, Text, stage
 from statemerge.stages.localize import LOCALIZATION_METRICS, LOCALIZATION_STEPS
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import polars as pl
 import pyarrow as pa
+
 from statemerge.algorithms.period import period_search as search
 from statemerge.pipeline import Figure, Input, InputError, Json, Param, Table, TableSchema, stage
 from statemerge.schemas.trace import TRACE

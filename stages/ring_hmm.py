@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import polars as pl
+
 from statemerge.algorithms.pomdp import to_table
 from statemerge.algorithms.ring_hmm import learn_ring_hmm
 from statemerge.pipeline import Input, InputError, Json, Param, Table, stage

@@ -6,6 +6,7 @@ Same input and outputs as ``baum_welch`` (MODEL, LEARNING_HISTORY, STATE_LABELS 
 from __future__ import annotations
 
 import polars as pl
+
 from statemerge.algorithms.baum_welch import viterbi
 from statemerge.algorithms.pomdp import to_table
 from statemerge.algorithms.sga import sga

@@ -7,6 +7,7 @@ labels (MODEL; observation/action labels follow ``stages/_trace_arrays.py``).
 from __future__ import annotations
 
 import polars as pl
+
 from statemerge.algorithms.counting import estimate_by_counting
 from statemerge.algorithms.pomdp import to_table
 from statemerge.algorithms.smtc import VARIANTS, cluster

@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 import polars as pl
+
 from statemerge.datasets.mcap_writer import ACTION_SCHEMA, ACTION_TOPIC, McapLogWriter
 from statemerge.datasets.wallfollow import COMMANDS, SPEEDS, WORLDS, RobotParams, simulate, world_from_dict
 from statemerge.pipeline import Mcap, Param, ParamError, Table, stage

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from statemerge.algorithms.evaluation import (
     cell_stats,
     evaluate_model,

@@ -1,6 +1,7 @@
 """Belief update (3.2) and the four planners (3.3) on hand-checked cases."""
 
 import numpy as np
+
 from statemerge.algorithms import belief
 from statemerge.algorithms.planners import ap_plan_table, goal_reward, make_planner, q_values
 from statemerge.algorithms.pomdp import POMDP

@@ -6,6 +6,7 @@ import numpy as np
 import polars as pl
 import pytest
 from click.testing import CliRunner
+
 from statemerge.datasets.benchmark_worlds import make_world, sample_exploration
 from statemerge.pipeline.cli import cli
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from statemerge.algorithms.pomdp import transitions
 from statemerge.datasets.benchmark_worlds import (
     WORLD_NAMES,

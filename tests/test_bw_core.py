@@ -6,6 +6,7 @@ import itertools
 
 import numpy as np
 import pytest
+
 from statemerge.algorithms.baum_welch import (
     DiscreteEmission,
     baum_welch,

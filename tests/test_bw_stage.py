@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from statemerge.algorithms.baum_welch import log_likelihood
 from statemerge.algorithms.pomdp import from_table
-
-pytest.importorskip("statemerge.stages._trace_arrays")
-
-from statemerge.stages._trace_arrays import trace_to_arrays  # noqa: E402
-from statemerge.stages.baum_welch import baum_welch_stage, example_trace  # noqa: E402
-from statemerge.stages.sga import sga_stage  # noqa: E402
+from statemerge.stages._trace_arrays import trace_to_arrays
+from statemerge.stages.baum_welch import baum_welch_stage, example_trace
+from statemerge.stages.sga import sga_stage
 
 
 @pytest.mark.parametrize("which", ["baum_welch", "sga"])
@@ -44,8 +42,6 @@ def test_missing_action_inside_episode_is_an_input_error():
     from statemerge.pipeline import InputError
 
     trace = example_trace()
-    act = trace["action"].to_list()
-    act[2] = None
     bad = trace.with_columns(trace["action"].scatter(2, None))
     assert bad["action"][2] is None
     with pytest.raises(InputError, match="episode 0, step 2"):

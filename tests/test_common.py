@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+
 from statemerge.pipeline.execute import load_registry
 from statemerge.pipeline.stage import REGISTRY, StageDef
 from statemerge.pipeline.testing import check_stage
@@ -37,6 +38,7 @@ def test_truth_is_structurally_hidden_from_learners() -> None:
 
 def test_declaring_a_learner_that_reads_truth_fails() -> None:
     import pyarrow as pa
+
     from statemerge.pipeline import Input, Table, TableSchema, stage
 
     secret = TableSchema("secret_truth", (pa.field("state", pa.int32()),), truth=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from statemerge.algorithms.counting import estimate_by_counting
 
 # two episodes; labels 0 1 0 1 | 2 0 ; actions a0 a0 a1 -1 | a0 -1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from statemerge.algorithms.filtering import Band, filter_beliefs, filter_dense, ring_band, to_band
 from statemerge.algorithms.pomdp import POMDP
 
@@ -110,3 +111,68 @@ def test_unnormalised_offsets_are_wrapped():
     b = filter_dense(near, E, obs)
     assert np.max(np.abs(a.beliefs - b.beliefs)) <= 1e-12
     np.testing.assert_allclose(far.dense(), near.dense())
+
+
+@pytest.mark.parametrize("track", [True, False])
+def test_support_tracking_matches_dense_on_a_localising_walk(track):
+    """A walk on the true ring: the belief localises to a few states (the sparse path), with
+    occasional corrupted symbols that reset it (the full path), over several episodes."""
+    rng = np.random.default_rng(11)
+    K, O, N = 547, 12, 3000
+    band = ring_band(K, 0.2, 0.7, 0.1)
+    E = _sparse_E(rng, K, O)
+    states = (int(rng.integers(K)) + np.cumsum(rng.choice(3, N, p=[0.2, 0.7, 0.1]))) % K
+    cum = np.cumsum(E, axis=1)
+    obs = np.minimum((rng.random(N)[:, None] > cum[states]).sum(axis=1), O - 1)
+    bad = rng.random(N) < 1e-2
+    obs[bad] = rng.integers(0, O, int(bad.sum()))
+    lengths = [1000, 1200, 800]
+    fast = filter_beliefs(band, E, obs, lengths=lengths, return_beliefs=True, track_support=track)
+    ref = filter_dense(band, E, obs, lengths=lengths)
+    if track:
+        assert fast.n_sparse_steps > N // 2  # the sparse path really ran
+    else:
+        assert fast.n_sparse_steps == 0
+    assert ref.n_resets >= 3 and fast.n_resets == ref.n_resets
+    assert np.max(np.abs(fast.beliefs - ref.beliefs)) <= 1e-12
+    np.testing.assert_array_equal(fast.states, ref.states)
+    assert np.mean(fast.states == states) > 0.5  # it does localise
+
+
+def test_support_tracking_multi_action_negative_offsets():
+    rng = np.random.default_rng(12)
+    K, A, O, N = 64, 2, 6, 2000
+    offsets = np.array([-1, 0, 2])
+    vals = rng.random((A, 3, K))
+    vals /= vals.sum(axis=1, keepdims=True)
+    band = Band(offsets=offsets, values=vals)
+    E = _sparse_E(rng, K, O, per_state=1)  # each state emits one symbol: very sparse beliefs
+    Td = band.dense()
+    s = int(rng.integers(K))
+    obs = np.empty(N, dtype=np.int64)
+    act = rng.integers(0, A, N)
+    for t in range(N):
+        obs[t] = rng.choice(O, p=E[s])
+        s = rng.choice(K, p=Td[act[t], s])
+    fast = filter_beliefs(band, E, obs, act, return_beliefs=True)
+    ref = filter_dense(band, E, obs, act)
+    assert fast.n_sparse_steps > 0
+    assert np.max(np.abs(fast.beliefs - ref.beliefs)) <= 1e-12
+    np.testing.assert_array_equal(fast.states, ref.states)
+
+
+def test_all_positive_emissions_match_dense_over_long_trace():
+    """No exact zeros: far-away beliefs decay towards subnormals and are flushed at 1e-200."""
+    rng = np.random.default_rng(13)
+    K, O, N = 201, 5, 3000
+    band = ring_band(K, 0.02, 0.96, 0.02)
+    E = _sparse_E(rng, K, O, per_state=2) + 1e-10
+    E /= E.sum(axis=1, keepdims=True)
+    states = (np.cumsum(rng.choice(3, N, p=[0.02, 0.96, 0.02]))) % K
+    cum = np.cumsum(E, axis=1)
+    obs = np.minimum((rng.random(N)[:, None] > cum[states]).sum(axis=1), O - 1)
+    fast = filter_beliefs(band, E, obs, return_beliefs=True)
+    ref = filter_dense(band, E, obs)
+    assert np.mean(ref.beliefs < 1e-200) > 0.1  # the reference really goes below the flush level
+    assert np.max(np.abs(fast.beliefs - ref.beliefs)) <= 1e-12
+    np.testing.assert_array_equal(fast.states, ref.states)

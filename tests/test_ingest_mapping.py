@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap_ros2.writer import Writer as Ros2Writer
+
 from statemerge.datasets.mapping import MappingError, ingest_source, validate_mapping
 from statemerge.datasets.mcap_io import (
     BadReadingError,

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 import pytest
+
 from conftest import run_cli
 from statemerge.datasets.mcap_writer import (
     ACTION_SCHEMA,

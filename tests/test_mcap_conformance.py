@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 import pytest
+
 from statemerge.datasets.mcap_io import read_indexed, read_streamed
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "mcap-conformance" / "data"

@@ -10,6 +10,7 @@ from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Message
 from mcap.stream_reader import StreamReader
+
 from statemerge.datasets.mcap_io import (
     BadSourceError,
     CorruptMcapError,

@@ -4,6 +4,7 @@ import time
 
 import numpy as np
 import pytest
+
 from statemerge.algorithms.period import (
     circular_distance,
     direction_change_count,

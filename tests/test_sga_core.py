@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from statemerge.algorithms.baum_welch import baum_welch, log_likelihood
 from statemerge.algorithms.pomdp import POMDP
 from statemerge.algorithms.sga import project_simplex, sga

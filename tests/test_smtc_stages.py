@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import polars as pl
 import pytest
+
 from statemerge.algorithms.pomdp import from_table
 from statemerge.pipeline import InputError
 from statemerge.stages._trace_arrays import action_index, obs_index, trace_to_arrays

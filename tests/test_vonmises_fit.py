@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from scipy import stats
+
 from statemerge.algorithms.vonmises import (
     best_fisher,
     discretize,

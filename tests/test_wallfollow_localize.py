@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from statemerge.algorithms.localization import arc_distance, localize, state_arc_map, time_to_localize
 from statemerge.algorithms.period import period_search
 from statemerge.algorithms.ring_hmm import count_emissions, learn_ring_hmm, ring_transitions

@@ -5,20 +5,21 @@ from pathlib import Path
 
 import numpy as np
 from mcap.reader import make_reader
+
 from statemerge.datasets.mapping import ingest_source
 from statemerge.datasets.mcap_io import resolve_source
 from statemerge.datasets.wallfollow import COMMANDS, WORLDS, simulate
 from statemerge.stages.wallfollow_sim import WALLFOLLOW_MAPPING, wallfollow_sim
 
 CONFIG = tomllib.loads((Path(__file__).resolve().parents[1] / "experiments" / "perimeter.toml").read_text())
-PARAMS = dict(world="office3", worlds=CONFIG["sources"]["wallfollow_worlds"], speed="v13", steps=250, seed=3,
+PARAMS = dict(world="office3", worlds=CONFIG["worlds"]["wallfollow"], speed="v13", steps=250, seed=3,
               start_arc_m=1.0, d_w_cm=15.0, d_f_cm=40.0, compass_distortion_deg=25.0, compass_noise_deg=2.0,
               wheel_noise=0.03, slip=0.02)
 
 
 def test_config_mapping_and_worlds_match_the_code():
     assert CONFIG["sources"]["wallfollow"] == WALLFOLLOW_MAPPING
-    for name, w in CONFIG["sources"]["wallfollow_worlds"].items():
+    for name, w in CONFIG["worlds"]["wallfollow"].items():
         assert [tuple(v) for v in w["vertices"]] == list(WORLDS[name].vertices)
         assert w["field_seed"] == WORLDS[name].field_seed
 

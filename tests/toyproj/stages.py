@@ -7,8 +7,8 @@ import time
 
 import polars as pl
 import pyarrow as pa
-from statemerge.pipeline import Input, Item, Json, Param, Table, TableSchema, Text, stage
 
+from statemerge.pipeline import Input, Item, Json, Param, Table, TableSchema, Text, stage
 from toyproj.helpers import noisy_counts
 
 COUNTS = TableSchema("toy_counts", (pa.field("i", pa.int64(), False), pa.field("v", pa.int64(), False)))
