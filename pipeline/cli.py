@@ -194,11 +194,17 @@ def _resolve_ref(obj: Ctx, ref: str) -> list[Artifact]:
     return arts
 
 
+_LINEAGE_ITEMS = 3
+
+
 def _lineage(store: ArtifactStore, art: Artifact, depth: int = 0, seen: set[str] | None = None) -> list[str]:
     seen = seen if seen is not None else set()
     lines = []
     for slot, ref in sorted(art.manifest.get("inputs", {}).items()):
         refs = ref if ref and isinstance(ref[0], list) else [ref]
+        if len(refs) > _LINEAGE_ITEMS:  # a gathered sweep: show a few, count the rest
+            lines.append(f"{'  ' * depth}{slot} <- {len(refs)} gathered artifacts (first {_LINEAGE_ITEMS} shown)")
+            refs = refs[:_LINEAGE_ITEMS]
         for r in refs:
             if r is None:
                 continue
