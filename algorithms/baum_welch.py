@@ -363,6 +363,15 @@ def _em_step(T, pi, emission, data, fit_transitions, fit_emissions, fit_pi):
     return T, pi, emission, st
 
 
+
+def default_emission(k: int, data: TraceData, init: POMDP | None, n_obs: int | None) -> Emission:
+    """The emission family to start from: ``init``'s table, else uniform over the symbols seen."""
+    if init is not None:
+        return DiscreteEmission(np.asarray(init.E, dtype=float))
+    n_o = int(n_obs) if n_obs is not None else int(np.max(data.obs)) + 1
+    return DiscreteEmission(np.full((k, n_o), 1.0 / n_o))
+
+
 def baum_welch(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None, k: int, *,
                n_actions: int | None = None, n_obs: int | None = None, n_restarts: int = 1,
                tol: float = 1e-4, max_iter: int = 100, seed: int = 0,
@@ -385,11 +394,7 @@ def baum_welch(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | No
     A = data.n_actions
     rng = np.random.default_rng(seed)
     if emission is None:
-        if init is not None:
-            emission = DiscreteEmission(np.asarray(init.E, dtype=float))
-        else:
-            n_o = int(n_obs) if n_obs is not None else int(np.max(data.obs)) + 1
-            emission = DiscreteEmission(np.full((k, n_o), 1.0 / n_o))
+        emission = default_emission(k, data, init, n_obs)
     best: tuple | None = None
     histories: list[np.ndarray] = []
     for r in range(max(1, n_restarts)):

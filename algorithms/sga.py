@@ -19,6 +19,7 @@ from statemerge.algorithms.baum_welch import (
     Emission,
     _experienced,
     _to_pomdp,
+    default_emission,
     forward_backward,
     prepare,
     random_model,
@@ -74,11 +75,7 @@ def sga(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None, k: 
     A = data.n_actions
     rng = np.random.default_rng(seed)
     if emission is None:
-        if init is not None:
-            emission = DiscreteEmission(np.asarray(init.E, dtype=float))
-        else:
-            n_o = int(n_obs) if n_obs is not None else int(np.max(data.obs)) + 1
-            emission = DiscreteEmission(np.full((k, n_o), 1.0 / n_o))
+        emission = default_emission(k, data, init, n_obs)
     n_tr = max(1, sum(idx.size for idx in data.by_action))
     n_steps = max(1, data.n_steps)
     n_ep = max(1, data.starts.size)

@@ -38,6 +38,7 @@ import numpy as np
 from numba import njit
 
 from statemerge.algorithms.smtc import (
+    _find,  # union-find with path compression, shared with the reference's Kruskal
     check_trace,
     relabel_first_appearance,
     valid_transitions,
@@ -453,18 +454,6 @@ def candidate_edges(obs, act, lengths, variant: str = "cbf") -> tuple[np.ndarray
 
 
 # --- 5. Kruskal by levels -----------------------------------------------------------------------
-
-@njit(cache=True)
-def _find(parent, x):  # pragma: no cover - numba
-    root = x
-    while parent[root] != root:
-        root = parent[root]
-    while parent[x] != root:
-        nxt = parent[x]
-        parent[x] = root
-        x = nxt
-    return root
-
 
 @njit(cache=True)
 def _union_range(parent, u, v, lo, hi, ncomp, stop_at):  # pragma: no cover - numba

@@ -79,6 +79,16 @@ COMMON_PARAMS = [
 ]
 
 
+
+def fitted_outputs(ta, res) -> dict:
+    """The outputs of a likelihood learner (BW, SGA): the labelled model, its history, Viterbi labels."""
+    model = res.model
+    model.action_labels = list(ta.action_labels)
+    model.obs_labels = list(ta.obs_labels)
+    states = viterbi(model, ta.obs, ta.act, ta.lengths)
+    return {"model": to_table(model), "history": history_frame(res.histories, res.best),
+            "labels": labels_frame(ta, states)}
+
 @stage(
     name="baum_welch",
     kind="learner",
@@ -94,9 +104,4 @@ def baum_welch_stage(trace: pl.DataFrame, *, k: int, n_restarts: int, tol: float
     check_trace(ta)
     res = baum_welch(ta.obs, ta.act, ta.lengths, k, n_actions=max(1, len(ta.action_labels)), n_obs=len(ta.obs_labels),
                      n_restarts=n_restarts, tol=tol, max_iter=max_iter, seed=seed)
-    model = res.model
-    model.action_labels = list(ta.action_labels)
-    model.obs_labels = list(ta.obs_labels)
-    states = viterbi(model, ta.obs, ta.act, ta.lengths)
-    return {"model": to_table(model), "history": history_frame(res.histories, res.best),
-            "labels": labels_frame(ta, states)}
+    return fitted_outputs(ta, res)

@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import polars as pl
 
-from statemerge.algorithms.baum_welch import viterbi
-from statemerge.algorithms.pomdp import to_table
 from statemerge.algorithms.sga import sga
 from statemerge.pipeline import Input, Param, Table, stage
 from statemerge.schemas.model import MODEL, STATE_LABELS
@@ -19,8 +17,7 @@ from statemerge.stages.baum_welch import (
     LEARNING_HISTORY,
     check_trace,
     example_trace,
-    history_frame,
-    labels_frame,
+    fitted_outputs,
 )
 
 
@@ -40,9 +37,4 @@ def sga_stage(trace: pl.DataFrame, *, k: int, n_restarts: int, tol: float, max_i
     check_trace(ta)
     res = sga(ta.obs, ta.act, ta.lengths, k, eta=eta, n_actions=max(1, len(ta.action_labels)),
               n_obs=len(ta.obs_labels), n_restarts=n_restarts, tol=tol, max_iter=max_iter, seed=seed)
-    model = res.model
-    model.action_labels = list(ta.action_labels)
-    model.obs_labels = list(ta.obs_labels)
-    states = viterbi(model, ta.obs, ta.act, ta.lengths)
-    return {"model": to_table(model), "history": history_frame(res.histories, res.best),
-            "labels": labels_frame(ta, states)}
+    return fitted_outputs(ta, res)
