@@ -9,6 +9,8 @@ EXPERIMENTS ?= $(shell $(BIN)/python -c "import tomllib,glob;print(' '.join(n fo
 
 all: install
 	@for e in $(EXPERIMENTS); do echo "== pipeline run $$e"; $(BIN)/pipeline run $$e || exit $$?; done
+	@echo "Results: '$(BIN)/pipeline show benchmarks:tables' and '$(BIN)/pipeline show perimeter:report'"
+	@echo "(tables.md, table.md and PNG figures inside the artifact directories they print)"
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV) || python3 -m venv $(VENV)

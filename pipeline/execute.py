@@ -20,7 +20,7 @@ from typing import Any
 
 from statemerge.pipeline.codeversion import library_versions
 from statemerge.pipeline.errors import StatemergeError, UsageError
-from statemerge.pipeline.schema import TableSchema
+from statemerge.pipeline.schema import TableSchema, validate_table
 from statemerge.pipeline.stage import REGISTRY, Item, Table
 from statemerge.pipeline.store import ArtifactStore
 
@@ -76,8 +76,9 @@ def load_registry(modules: tuple[str, ...] | list[str], sys_path: tuple[str, ...
     _loaded.add(key)
 
 
-def load_output(store: ArtifactStore, stage: str, key: str, output: str, as_arrow: bool = False) -> Any:
-    """Load one output of a published artifact: a DataFrame/Table or a Path."""
+def load_output(store: ArtifactStore, stage: str, key: str, output: str, as_arrow: bool = False,
+                schema: TableSchema | None = None) -> Any:
+    """Load one output of a published artifact: a DataFrame/Table (validated against ``schema``) or a Path."""
     art = store.get(stage, key)
     if art is None:
         raise StatemergeError(f"input artifact {stage}/{key[:12]} is missing or incomplete in {store.root}")
@@ -86,6 +87,8 @@ def load_output(store: ArtifactStore, stage: str, key: str, output: str, as_arro
         import pyarrow.parquet as pq
 
         table = pq.read_table(path)
+        if schema is not None:
+            table = validate_table(table, schema, f"input {stage}/{key[:12]} output '{output}'")
         if as_arrow:
             return table
         import polars as pl
@@ -105,7 +108,9 @@ def _load_inputs(task: Task, store: ArtifactStore) -> dict[str, Any]:
         if spec.external is not None:
             out[slot] = Path(spec.external)
             continue
-        items = [Item(coords=c, value=load_output(store, st, k, o, decl.as_arrow)) for c, st, k, o in spec.items]
+        schema = decl.type if isinstance(decl.type, TableSchema) else None
+        items = [Item(coords=c, value=load_output(store, st, k, o, decl.as_arrow, schema))
+                 for c, st, k, o in spec.items]
         out[slot] = items if spec.many else items[0].value
     return out
 
