@@ -61,7 +61,8 @@ def gather(slots: dict[str, list[Item] | None]) -> pl.DataFrame:
 def summarize(rows: pl.DataFrame, random_learner: str = "random", oracle: str = "oracle") -> pl.DataFrame:
     """SUMMARY rows: one per (world, learner, planner) plus an "Avg" planner (per-trial mean of the four)."""
     avg = (rows.filter(pl.col("planner").is_in(PLANNER_COLS))
-           .group_by(["world", "learner", "trial"]).agg(pl.col("reward").mean())
+           .sort(["world", "learner", "trial", "planner"])  # a fixed summation order: byte-identical output
+           .group_by(["world", "learner", "trial"], maintain_order=True).agg(pl.col("reward").mean())
            .with_columns(pl.lit("Avg").alias("planner")).select(_ROW_SCHEMA.keys()))
     allrows = pl.concat([rows, avg.cast(_ROW_SCHEMA)])
     rand = {w: allrows.filter((pl.col("world") == w) & (pl.col("learner") == random_learner))["reward"].to_numpy()

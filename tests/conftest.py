@@ -15,7 +15,7 @@ REPO = TESTS.parent
 if str(TESTS) not in sys.path:
     sys.path.insert(0, str(TESTS))  # makes `toyproj` importable for in-process tests
 
-PIPELINE = [sys.executable, "-m", "statemerge.pipeline.cli"]
+PIPELINE = [sys.executable, "-m", "statemerge"]
 
 TOY_CONFIG = """
 [pipeline]
