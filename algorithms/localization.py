@@ -7,6 +7,9 @@ probability (the filter of :mod:`statemerge.algorithms.filtering`). Metrics agai
 * per-step position error = circular distance along the perimeter between the mapped arc of the
   most likely state and the true arc (reported in cm);
 * time to localize = the first step after which the error stays under a tolerance;
+* the median error after localization, in two readings: over the steps from the time to localize
+  on (one late excursion restarts that clock and can leave only the last few steps), and over
+  every step from the first fix (the first step under the tolerance) on;
 * the number of resets.
 """
 
@@ -64,6 +67,8 @@ class LocalizationResult:
     t_localize: int | None
     median_err_after_cm: float
     mean_err_after_cm: float
+    t_first: int | None = None              # first step with the error under the tolerance
+    median_err_first_cm: float = float("nan")   # median over steps t_first.. (NaN if never under it)
 
 
 def localize(model: POMDP, obs: np.ndarray, true_arc_m: np.ndarray, state_arc_m: np.ndarray,
@@ -71,15 +76,19 @@ def localize(model: POMDP, obs: np.ndarray, true_arc_m: np.ndarray, state_arc_m:
     """Track the belief over one test trace ``obs`` (N,) from uniform and score it against the truth.
 
     ``state_arc_m`` (K,) from :func:`state_arc_map`. The median/mean error "after localization" are
-    over steps from the time to localize on (NaN if it never localizes).
+    over steps from the time to localize on (NaN if it never localizes); ``median_err_first_cm`` is
+    over the steps from the first fix on.
     """
     fr = filter_beliefs(model, None, np.asarray(obs, dtype=np.int64))
     est = state_arc_m[fr.states]
     err = 100.0 * arc_distance(est, true_arc_m, perimeter_m)
     tl = time_to_localize(err, tol_cm)
     after = err[tl:] if tl is not None else np.array([])
+    under = err < tol_cm
+    tf = int(np.argmax(under)) if under.any() else None
     return LocalizationResult(
         states=fr.states, est_arc_m=est, err_cm=err, reset=fr.reset, n_resets=fr.n_resets, t_localize=tl,
         median_err_after_cm=float(np.median(after)) if after.size else float("nan"),
         mean_err_after_cm=float(np.mean(after)) if after.size else float("nan"),
+        t_first=tf, median_err_first_cm=float(np.median(err[tf:])) if tf is not None else float("nan"),
     )

@@ -21,9 +21,12 @@ rule acting on noisy side readings.
 
 Ground truth per control step: the pose (x, y, heading) and the arc-length position of the robot
 along the *traced contour*, a reference curve at the nominal centre-to-wall distance
-(D_w + half axle) inside the polygon (mitred at the room's corners, circular arcs around
-protruding corners). Truth is returned separately from the readings and must only reach the
-truth table.
+(D_w + half axle) inside the polygon (room corners rounded by a fillet of radius
+D_f + ir1_forward - that distance, where the robot starts its hard-left turn; circular arcs around
+protruding corners), the robot's nearest point on it. The fillets keep that projection continuous:
+with mitred corners the robot, which cuts each room corner by 10-20 cm, was recorded as jumping
+up to 34 cm of arc in one 1.3 cm step. Truth is returned separately from the readings and must
+only reach the truth table.
 
 Units: the world and poses are in metres and radians (heading counter-clockwise from +x = east);
 IR readings handed to WALLFOLLOW are in centimetres, as in the thesis.
@@ -190,34 +193,64 @@ def _dist_to_walls(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(_nearest_wall_point(p, a, b) - p))
 
 
-def reference_contour(poly: np.ndarray, offset: float, arc_step: float = 0.02) -> np.ndarray:
+def reference_contour(poly: np.ndarray, offset: float, arc_step: float = 0.02,
+                      corner_radius: float = 0.0) -> np.ndarray:
     """The traced contour: the CCW polygon offset inward by ``offset`` m, as a closed polyline (M, 2).
 
-    Corners of the room (left turns) are mitred; protruding corners (right turns) get a circular
-    arc of radius ``offset`` around the vertex, sampled every ~``arc_step`` m. The first point lies on
-    the offset of edge 0, so arc length 0 is near vertex 0.
+    Protruding corners (right turns) get a circular arc of radius ``offset`` around the vertex. Room
+    corners (left turns) are mitred when ``corner_radius`` is 0, else rounded by a fillet of that
+    radius (m) tangent to both offset edges (its tangent length clipped to half of each adjacent
+    straight stretch). Arcs are sampled every ~``arc_step`` m. The first point is where the straight
+    offset of edge 0 begins, so arc length 0 is near vertex 0.
+
+    Why fillets: the nearest-point projection onto a mitred corner is discontinuous -- a point
+    inside the corner at distance a from both offset lines jumps by 2 a of arc as it crosses the
+    bisector -- and the robot, which turns when its front reading drops under D_f, cuts every room
+    corner by 10-20 cm. A fillet of radius R makes the projection continuous for every point within
+    R of it on the room side, and follows the path the robot actually traces through the corner.
     """
     V = len(poly)
     u = np.roll(poly, -1, axis=0) - poly
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     n = np.stack([-u[:, 1], u[:, 0]], axis=1)  # inward (left) normals of a CCW polygon
-    pts: list[np.ndarray] = []
-    for i in range(V):
-        j = (i + 1) % V
-        v = poly[j]
+    # corner j joins edge j-1 to edge j at vertex j: its entry point on edge j-1's offset line and
+    # its exit point on edge j's (the mitre point for a room corner), without fillets
+    entry, exit_, concave = np.empty((V, 2)), np.empty((V, 2)), np.zeros(V, dtype=bool)
+    for j in range(V):
+        i = (j - 1) % V
         cross = u[i, 0] * u[j, 1] - u[i, 1] * u[j, 0]
-        if cross >= 0:  # left turn: room corner, offset lines meet at the mitre point
-            pts.append(v + offset * (n[i] + n[j]) / (1.0 + float(n[i] @ n[j])))
+        if cross >= 0:
+            concave[j] = True
+            entry[j] = exit_[j] = poly[j] + offset * (n[i] + n[j]) / (1.0 + float(n[i] @ n[j]))
+        else:
+            entry[j], exit_[j] = poly[j] + offset * n[i], poly[j] + offset * n[j]
+    straight = np.einsum("ij,ij->i", np.roll(entry, -1, axis=0) - exit_, u)  # edge i: corner i -> i+1
+    corners: list[list[np.ndarray]] = []
+    for j in range(V):
+        i = (j - 1) % V
+        v = poly[j]
+        if concave[j]:
+            theta = math.atan2(u[i, 0] * u[j, 1] - u[i, 1] * u[j, 0], float(u[i] @ u[j]))  # left turn, >= 0
+            tan_h = math.tan(theta / 2.0)
+            t = min(corner_radius * tan_h, 0.5 * straight[i], 0.5 * straight[j])
+            if corner_radius <= 0.0 or tan_h < 1e-9 or t <= 0.0:
+                corners.append([entry[j]])
+                continue
+            r = t / tan_h
+            start = entry[j] - t * u[i]
+            c = start + r * n[i]
+            a0 = math.atan2(-n[i, 1], -n[i, 0])
+            k = max(2, int(math.ceil(theta * r / arc_step)) + 1)
+            corners.append([c + r * np.array([math.cos(a), math.sin(a)]) for a in np.linspace(a0, a0 + theta, k)])
         else:  # right turn: the robot swings around the protruding corner
             a0 = math.atan2(n[i, 1], n[i, 0])
             a1 = math.atan2(n[j, 1], n[j, 0])
             da = (a1 - a0 + math.pi) % (2 * math.pi) - math.pi  # negative (clockwise)
             k = max(2, int(math.ceil(abs(da) * offset / arc_step)) + 1)
-            for ang in np.linspace(a0, a0 + da, k):
-                pts.append(v + offset * np.array([math.cos(ang), math.sin(ang)]))
-    # start at the beginning of edge 0's offset: the last point belongs to vertex 0's corner
-    out = np.array(pts[-1:] + pts[:-1])
-    return out
+            corners.append([v + offset * np.array([math.cos(a), math.sin(a)]) for a in np.linspace(a0, a0 + da, k)])
+    # start where edge 0's straight offset begins (the exit of corner 0); corner 0 closes the loop
+    pts = [corners[0][-1]] + [p for cr in corners[1:] for p in cr] + corners[0][:-1]
+    return np.array(pts)
 
 
 def project_arc(xy: np.ndarray, contour: np.ndarray) -> tuple[np.ndarray, float]:
@@ -309,7 +342,11 @@ class WallFollowEnv:
         self._a, self._b = _edges(self.poly)
         # nominal centre-to-wall distance: D_w measured from the right wheel + half the axle
         self.contour_offset = d_w_cm / 100.0 + self.robot.axle / 2.0
-        self.contour = reference_contour(self.poly, self.contour_offset)
+        # room corners of the contour are rounded where the robot starts turning: WALLFOLLOW turns
+        # hard left once IR1 (ir1_forward ahead of the centre) reads < D_f, i.e. D_f + ir1_forward
+        # from the front wall, which on a right-angle corner is this far before the mitre point
+        self.corner_radius = max(0.0, d_f_cm / 100.0 + self.robot.ir1_forward - self.contour_offset)
+        self.contour = reference_contour(self.poly, self.contour_offset, corner_radius=self.corner_radius)
         _, self.perimeter = project_arc(self.contour[:1], self.contour)
         self.field = _Field(self.poly, self.world.field_seed, self.robot.compass_distortion_deg,
                             self.world.field_sources_per_m)

@@ -8,6 +8,13 @@ each section running to the end of the trace). Per section: resets, time to loca
 after which the error stays under ``tol_cm``; ``t_first``: the first step under it), median/mean
 error after localization, and the learned period against the true mean loop period of the
 training steps.
+
+Two readings of "the median error after localization" are reported, side by side:
+``median_err_*`` is over the steps from ``t_localize`` on (the issue's definition: one late
+excursion over the tolerance restarts that clock, so the median may cover only the last few
+steps of a section); ``median_first_*`` is over every step from the first fix ``t_first`` on, so
+later excursions count as errors instead of shortening the window. With a uniform belief the
+reported state is state 0, so ``t_first`` is 0 whenever the section happens to start there.
 """
 
 from __future__ import annotations
@@ -39,9 +46,12 @@ LOCALIZATION_METRICS = TableSchema(
         pa.field("median_err_cm", pa.float64(), True),
         pa.field("mean_err_cm", pa.float64(), True),
         pa.field("median_err_steps", pa.float64(), True),
+        pa.field("median_first_cm", pa.float64(), True),
+        pa.field("median_first_steps", pa.float64(), True),
         pa.field("frac_under_tol", pa.float64(), False),
     ),
-    doc="Localization metrics per test section (errors after localization; null if it never localized).",
+    doc="Localization metrics per test section: errors from t_localize on (median_err_*) and from the "
+        "first fix t_first on (median_first_*); null if it never localized / never got under the tolerance.",
 )
 
 LOCALIZATION_STEPS = TableSchema(
@@ -130,13 +140,17 @@ def localize(model: pl.DataFrame, labels: pl.DataFrame, train_truth: pl.DataFram
         lr = track(hmm, obs[a:], arc_te[a:], smap, perim, tol_cm)
         n = len(obs) - a
         true_state = np.argmin(arc_distance(smap[None, :], arc_te[a:, None], perim), axis=1)
+        t_first = lr.t_first
+        med_first = None if t_first is None else lr.median_err_first_cm
         rows.append({"case": case, "section": s0, "n_steps": n, "period": K, "true_period": true_period,
                      "period_err_pct": 100.0 * (K / true_period - 1.0), "step_cm": step_cm,
                      "resets": lr.n_resets, "t_localize": lr.t_localize,
-                     "t_first": int(np.argmax(lr.err_cm < tol_cm)) if np.any(lr.err_cm < tol_cm) else None,
+                     "t_first": t_first,
                      "median_err_cm": None if lr.t_localize is None else lr.median_err_after_cm,
                      "mean_err_cm": None if lr.t_localize is None else lr.mean_err_after_cm,
                      "median_err_steps": None if lr.t_localize is None else lr.median_err_after_cm / step_cm,
+                     "median_first_cm": med_first,
+                     "median_first_steps": None if med_first is None else med_first / step_cm,
                      "frac_under_tol": float(np.mean(lr.err_cm < tol_cm))})
         steps.append(pl.DataFrame({"case": [case] * n, "section": np.full(n, s0, np.int32),
                                    "step": np.arange(a, len(obs), dtype=np.int32),
@@ -148,7 +162,8 @@ def localize(model: pl.DataFrame, labels: pl.DataFrame, train_truth: pl.DataFram
                                          "period_err_pct": pl.Float64, "step_cm": pl.Float64,
                                          "resets": pl.Int32, "t_localize": pl.Int32, "t_first": pl.Int32,
                                          "median_err_cm": pl.Float64, "mean_err_cm": pl.Float64,
-                                         "median_err_steps": pl.Float64, "frac_under_tol": pl.Float64})
+                                         "median_err_steps": pl.Float64, "median_first_cm": pl.Float64,
+                                         "median_first_steps": pl.Float64, "frac_under_tol": pl.Float64})
     steps_df = pl.concat(steps)
     return {"metrics": metrics, "steps": steps_df, "plot": state_plot(steps_df, f"test case {case}")}
 

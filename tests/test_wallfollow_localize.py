@@ -56,3 +56,20 @@ def test_learn_and_localize_end_to_end(run):
         if emission == "vonmises":
             assert lr.n_resets == 0
             assert np.all(model.E > 0)
+
+
+def test_median_after_localization_two_readings():
+    # a perfectly observable 10-state ring: the filter knows the state from step 0 on. The truth is
+    # 5 cm off for 15 steps, then one 50 cm excursion at step 15, then exact: the clock
+    # restarts after the excursion (t_localize 16, median over 4 exact steps), the first fix is 0
+    from statemerge.algorithms.pomdp import POMDP
+
+    K = 10
+    model = POMDP(T=ring_transitions(K, "deterministic")[None], E=np.eye(K), pi=np.full(K, 1.0 / K))
+    obs = np.arange(20) % K
+    smap = np.arange(K) * 0.1
+    true = smap[obs] + np.r_[np.full(15, 0.05), 0.5, np.zeros(4)]
+    lr = localize(model, obs, true, smap, 1.0, tol_cm=30.0)
+    assert np.allclose(lr.err_cm, 100 * np.r_[np.full(15, 0.05), 0.5, np.zeros(4)])
+    assert lr.t_localize == 16 and lr.median_err_after_cm == pytest.approx(0.0)
+    assert lr.t_first == 0 and lr.median_err_first_cm == pytest.approx(5.0)

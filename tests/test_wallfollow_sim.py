@@ -63,6 +63,37 @@ def test_reference_contour_square_and_protrusion():
     assert perim == pytest.approx(straight + 0.5 * math.pi * 0.2, abs=1e-4)
 
 
+def test_filleted_room_corners_and_continuous_projection():
+    # square room, offset 0.2: each 90-degree room corner becomes a quarter circle of radius r
+    r = 0.1
+    c = reference_contour(SQUARE.array(), 0.2, arc_step=0.001, corner_radius=r)
+    _, perim = project_arc(c[:1], c)
+    assert perim == pytest.approx(4 * (1.6 - 2 * r) + 2 * math.pi * r, abs=1e-4)
+    # the tangent length is clipped to half of each straight stretch
+    c = reference_contour(SQUARE.array(), 0.2, arc_step=0.001, corner_radius=5.0)
+    _, perim = project_arc(c[:1], c)
+    assert perim == pytest.approx(2 * math.pi * 0.8, abs=1e-3)
+    # a path that cuts the room corner whose mitre is at (1.8, 0.2), as the robot does: 12 cm inside
+    # the offset lines, rounded with radius 0.2 (18 cm from both lines on the bisector), 1 cm apart
+    ds = 0.01
+    ang = np.arange(-np.pi / 2, 0.0, ds / 0.2)
+    path = np.concatenate([
+        np.stack([np.arange(1.0, 1.48, ds), np.full(48, 0.32)], axis=1),
+        np.stack([1.48 + 0.2 * np.cos(ang), 0.52 + 0.2 * np.sin(ang)], axis=1),
+        np.stack([np.full(48, 1.68), np.arange(0.52, 1.0, ds)], axis=1),
+    ])
+    mitred = reference_contour(SQUARE.array(), 0.2)
+    round_ = reference_contour(SQUARE.array(), 0.2, corner_radius=0.26)
+    jump = {}
+    for name, cont in (("mitred", mitred), ("round", round_)):
+        arc, p = project_arc(path, cont)
+        d = (np.diff(arc) + p / 2) % p - p / 2
+        assert np.all(d >= -1e-9)                       # never backwards
+        jump[name] = d.max()
+    assert jump["mitred"] > 0.3                         # the defect: a jump of 2 x 18 cm in one 1 cm move
+    assert jump["round"] < 5 * ds                      # continuous (faster inside the fillet: ratio of radii)
+
+
 def test_ir_noise_grows_with_distance_and_range_is_limited():
     robot = RobotParams(compass_noise_deg=0.0)
     env = WallFollowEnv(SQUARE, "v9", robot)
@@ -110,6 +141,8 @@ def test_closed_loop_follows_the_wall(world, speed, steps):
     adv = np.diff(r.unwrapped_arc_m).mean()
     v = {"v9": 0.09 * 0.29, "v13": 0.13 * 0.1}[speed]
     assert 0.8 * v < adv < 1.2 * v
+    # the truth arc is continuous, also through the room corners the robot cuts (no jumps)
+    assert np.diff(r.unwrapped_arc_m).max() < 4 * v
     # the oscillation emerges from the rule: corrections both ways are frequent
     cmds = np.bincount(r.command, minlength=4)
     assert cmds[COMMANDS.index("TurnLeft")] > 0.05 * steps
