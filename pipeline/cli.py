@@ -246,6 +246,7 @@ def show(obj: Ctx, ref: str, n_rows: int, as_json: bool) -> None:
         pass
     arts = _resolve_ref(obj, ref)
     docs = []
+    heads: dict[tuple[str, str], Any] = {}  # (key, output) -> first rows, for the text view
     for art in arts:
         schemas = _table_outputs(art)
         tables = {}
@@ -260,6 +261,7 @@ def show(obj: Ctx, ref: str, n_rows: int, as_json: bool) -> None:
                            for fld in table.schema],
                 "head": table.slice(0, n_rows).to_pylist(),
             }
+            heads[(art.key, out)] = table.slice(0, n_rows)
             decl = schemas.get(out)
             if decl is not None and decl.summary is not None:
                 entry["summary"] = decl.summary(table)
@@ -296,7 +298,7 @@ def show(obj: Ctx, ref: str, n_rows: int, as_json: bool) -> None:
             import polars as pl
 
             with pl.Config(tbl_rows=n_rows, tbl_cols=12, fmt_str_lengths=40):
-                head = pl.from_arrow(pq.read_table(t["path"]).slice(0, n_rows))
+                head = pl.from_arrow(heads[(m["key"], out)])
                 click.echo("  " + str(head).replace("\n", "\n  "))
 
 

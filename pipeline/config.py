@@ -382,19 +382,19 @@ def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> P
     axes = {a: _axis_values(f"{where0}.axes.{a}", v) for a, v in axes_spec.items()}
     axis_order = list(axes)
 
-    stages = {n: get_stage(spec["stage"]) if "${" not in spec["stage"] else None for n, spec in nodes_spec.items()}
+    stages: dict[str, StageDef] = {}
+    for n, spec in nodes_spec.items():
+        if "${" in spec["stage"]:
+            raise ConfigError(f"{where0}.nodes.{n}.stage: templated stage names are not supported, "
+                              f"got '{spec['stage']}'")
+        stages[n] = get_stage(spec["stage"])
+    out_types = {n: {o: out.type_name for o, out in sd.outputs.items()} for n, sd in stages.items()}
 
     # --- wiring (node level)
-    def out_types(n: str) -> dict[str, str] | None:
-        sd = stages[n]
-        return None if sd is None else {o: out.type_name for o, out in sd.outputs.items()}
-
     wiring: dict[str, dict[str, tuple[str, str] | ExternalFile | None]] = {}
     for n, spec in nodes_spec.items():
         sd = stages[n]
         nwhere = f"{where0}.nodes.{n}"
-        if sd is None:
-            raise ConfigError(f"{nwhere}.stage: templated stage names are not supported, got '{spec['stage']}'")
         given = dict(spec.get("inputs", {}))
         bad = set(given) - set(sd.inputs)
         if bad:
@@ -410,7 +410,7 @@ def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> P
                 w[slot] = None
                 continue
             if ref is None:
-                cands = [(m, o) for m in nodes_spec if m != n for o, t in (out_types(m) or {}).items()
+                cands = [(m, o) for m in nodes_spec if m != n for o, t in out_types[m].items()
                          if _compatible(inp.type, t)]
                 if len(cands) == 1:
                     w[slot] = cands[0]
@@ -438,7 +438,7 @@ def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> P
             m, _, o = ref.partition(".")
             if m not in nodes_spec or m == n:
                 raise ConfigError(f"{nwhere}.inputs.{slot}: '{ref}' names no other node of the experiment")
-            outs = out_types(m) or {}
+            outs = out_types[m]
             if not o:
                 matching = [oo for oo, t in outs.items() if _compatible(inp.type, t)]
                 if len(matching) != 1:

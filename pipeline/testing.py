@@ -19,7 +19,7 @@ from statemerge.pipeline.errors import ParamError
 from statemerge.pipeline.params import Param
 from statemerge.pipeline.runner import run_plan
 from statemerge.pipeline.schema import validate_table
-from statemerge.pipeline.stage import FILE, Input, Item, Mcap, Output, StageDef, Table
+from statemerge.pipeline.stage import FileKind, Input, Item, Mcap, Output, StageDef, Table
 from statemerge.pipeline.store import ArtifactStore
 
 __all__ = ["check_stage", "bad_values", "run_example"]
@@ -50,7 +50,7 @@ def bad_values(p: Param) -> list[Any]:
 
 
 def _literal_output(decl: Input) -> Output:
-    if isinstance(decl.type, type(FILE)):
+    if isinstance(decl.type, FileKind):
         return Mcap()
     return Table(decl.type)
 
