@@ -3,7 +3,7 @@
 Stages declare typed inputs, params and outputs around a pure function
 (:func:`stage`); the framework does the I/O, validation, content-addressed
 caching, manifests, DAG resolution and parallel execution. This package never
-imports stages, trace sources, schemas or algorithms (import-linter checks it).
+imports stages, trace sources, schemas or algorithms (``make lint`` checks it with import-linter).
 """
 
 from statemerge.pipeline.errors import (

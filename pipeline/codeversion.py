@@ -53,12 +53,32 @@ def _origin(name: str) -> str | None:
     return spec.origin
 
 
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
+def _runtime_nodes(tree: ast.AST) -> list[ast.AST]:
+    """Every node of ``tree`` except the bodies of ``if TYPE_CHECKING:`` blocks, which never run: a
+    package's lazy re-exports (``statemerge.algorithms``) name every module there for type checkers only."""
+    out: list[ast.AST] = []
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        out.append(node)
+        if isinstance(node, ast.If) and _is_type_checking(node.test):
+            todo.extend(node.orelse)
+            continue
+        todo.extend(ast.iter_child_nodes(node))
+    return out
+
+
 def _imports_of(path: str, modname: str, is_pkg: bool) -> set[str]:
     with open(path, "rb") as fh:
         tree = ast.parse(fh.read(), filename=path)
     found: set[str] = set()
     package = modname if is_pkg else modname.rpartition(".")[0]
-    for node in ast.walk(tree):
+    for node in _runtime_nodes(tree):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 found.add(alias.name)

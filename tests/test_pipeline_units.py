@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -111,16 +113,19 @@ def test_plan_gathers_and_maps(toy: Path) -> None:
         sys.path.remove(str(toy))
 
 
-def test_layer_check_passes_and_can_fail(tmp_path: Path) -> None:
-    p = subprocess.run([sys.executable, str(REPO / "tools" / "check_layers.py")], capture_output=True, text=True)
-    assert p.returncode == 0, p.stdout
-    sys.path.insert(0, str(REPO / "tools"))
-    try:
-        import check_layers
+def _lint_imports(root: Path) -> subprocess.CompletedProcess:
+    exe = Path(sys.executable).with_name("lint-imports")
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    return subprocess.run([str(exe), "--no-cache"], cwd=root, capture_output=True, text=True, env=env)
 
-        for layer in check_layers.LAYERS:
-            (tmp_path / layer).mkdir()
-        (tmp_path / "pipeline" / "bad.py").write_text("def f():\n    from statemerge.stages import x\n")
-        assert check_layers.main(tmp_path) == 1
-    finally:
-        sys.path.remove(str(REPO / "tools"))
+
+def test_layer_contract_passes_and_can_fail(tmp_path: Path) -> None:
+    """import-linter (the `make lint` layer check) passes here and fails on a copy with a violation."""
+    p = _lint_imports(REPO)
+    assert p.returncode == 0, p.stdout + p.stderr
+    shutil.copytree(REPO / "statemerge", tmp_path / "statemerge", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")
+    bad = tmp_path / "statemerge" / "pipeline" / "bad.py"
+    bad.write_text("def f():\n    from statemerge.stages import smtc\n")
+    p = _lint_imports(tmp_path)
+    assert p.returncode == 1 and "statemerge.pipeline.bad -> statemerge.stages" in p.stdout, p.stdout
