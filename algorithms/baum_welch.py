@@ -22,9 +22,13 @@ from typing import Protocol
 import numba
 import numpy as np
 
+from statemerge.algorithms._validation import Interval
+from statemerge.algorithms.base import Learner
 from statemerge.algorithms.pomdp import POMDP, episode_bounds
+from statemerge.algorithms.trace import Trace
 
 __all__ = [
+    "BaumWelch",
     "Emission",
     "DiscreteEmission",
     "MissingActionError",
@@ -506,3 +510,59 @@ def viterbi(model: POMDP, obs: np.ndarray, act: np.ndarray | None, lengths: np.n
     out = np.empty(data.n_steps, dtype=np.int64)
     lp = _viterbi(logpi, logT, logB, data.act, data.starts, data.lengths, out)
     return (out, float(lp)) if return_logprob else out
+
+
+# --------------------------------------------------------------------------------------------
+# The estimator
+# --------------------------------------------------------------------------------------------
+class BaumWelch(Learner):
+    """Baum-Welch (EM) for an action-conditioned POMDP (thesis 4.2) as an estimator.
+
+    Parameters
+    ----------
+    n_states : int
+        Number of hidden states K.
+    n_restarts : int
+        Random initialisations (seeded by ``seed``); the best final likelihood wins.
+    tol : float
+        Stop when an iteration improves log L by less than this many nats.
+    max_iter : int
+        Iterations per restart.
+    seed : int
+        Seed of the random initialisations.
+
+    After ``fit``: ``model_``; ``labels_`` (N,) the Viterbi state of every step; ``history_`` the
+    log-likelihood (nats) after 0, 1, ... updates of the best restart; ``histories_`` one per restart;
+    ``best_restart_``; ``n_iter_`` (updates of the best restart); ``converged_``.
+    """
+
+    _parameter_constraints = {
+        "n_states": [Interval(int, 1, None)],
+        "n_restarts": [Interval(int, 1, None)],
+        "tol": [Interval(float, 0.0, None)],
+        "max_iter": [Interval(int, 1, None)],
+        "seed": [Interval(int, 0, None)],
+    }
+
+    def __init__(self, n_states: int = 4, *, n_restarts: int = 5, tol: float = 1e-4, max_iter: int = 200,
+                 seed: int = 0) -> None:
+        self.n_states = n_states
+        self.n_restarts = n_restarts
+        self.tol = tol
+        self.max_iter = max_iter
+        self.seed = seed
+
+    def _run(self, trace: Trace) -> BWResult:
+        return baum_welch(trace.obs, trace.act, trace.lengths, self.n_states, n_actions=trace.n_actions,
+                          n_obs=trace.n_obs, n_restarts=self.n_restarts, tol=self.tol, max_iter=self.max_iter,
+                          seed=self.seed)
+
+    def _fit(self, trace: Trace) -> None:
+        res = self._run(trace)
+        self.model_ = res.model
+        self.labels_ = viterbi(res.model, trace.obs, trace.act, trace.lengths)
+        self.history_ = res.history
+        self.histories_ = res.histories
+        self.best_restart_ = res.best
+        self.n_iter_ = len(res.history) - 1
+        self.converged_ = bool(getattr(res, "converged", False))

@@ -22,9 +22,16 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from statemerge.algorithms.smtc import check_trace, relabel_first_appearance, valid_transitions
+from statemerge.algorithms._common import relabel_first_appearance, trace_arrays
+from statemerge.algorithms._validation import Interval
+from statemerge.algorithms.base import Learner
+from statemerge.algorithms.counting import count_arrays, estimate_by_counting
+from statemerge.algorithms.trace import Trace, TraceError
 
-__all__ = ["merge", "log_likelihood"]
+#: the off-line variant's largest trace (it holds dense N x N x A tables)
+OFFLINE_LIMIT = 2000
+
+__all__ = ["BFMM", "merge", "log_likelihood", "OFFLINE_LIMIT"]
 
 _TIE = 1e-9
 
@@ -186,7 +193,7 @@ def merge(obs, act, lengths, k: int, n_obs: int | None = None, n_actions: int | 
     obs (N,) observation indices, act (N,) action indices (-1 = none), lengths (E,) episode lengths;
     online_m = None merges among all N initial states, an int m uses the on-line variant.
     """
-    obs, act, lengths = check_trace(obs, act, lengths)
+    obs, act, lengths, valid = trace_arrays(obs, act, lengths)
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
     n = obs.size
@@ -194,7 +201,7 @@ def merge(obs, act, lengths, k: int, n_obs: int | None = None, n_actions: int | 
     n_actions = max(int(act.max(initial=-1)) + 1, 1) if n_actions is None else max(int(n_actions), 1)
     if online_m is None:
         m = n
-        if n > 2000:
+        if n > OFFLINE_LIMIT:
             raise ValueError(f"off-line BFMM holds N x N tables; N = {n} is too large, use online_m")
     else:
         m = int(online_m)
@@ -202,15 +209,12 @@ def merge(obs, act, lengths, k: int, n_obs: int | None = None, n_actions: int | 
             raise ValueError(f"online_m must be >= 2, got {online_m}")
     if n == 0:
         return np.zeros(0, dtype=np.int64)
-    valid = valid_transitions(act, lengths)
     slots = _bfmm(obs, act, valid, int(k), m, n_obs, n_actions)
     return relabel_first_appearance(slots)
 
 
 def log_likelihood(labels, obs, act, lengths, n_states: int, n_obs: int, n_actions: int) -> float:
     """The Viterbi-approximated (count-form) log-likelihood of a labelling, nats."""
-    from statemerge.algorithms.counting import count_arrays
-
     T, E, _ = count_arrays(labels, obs, act, lengths, n_states, n_obs, n_actions)
 
     def f(c: np.ndarray) -> float:
@@ -219,3 +223,43 @@ def log_likelihood(labels, obs, act, lengths, n_states: int, n_obs: int, n_actio
             return float(np.where(c > 0, c * np.log(c / np.where(tot > 0, tot, 1.0)), 0.0).sum())
 
     return f(T) + f(E)
+
+
+class BFMM(Learner):
+    """Best-First Model Merging (thesis 5.1) as an estimator.
+
+    Parameters
+    ----------
+    n_states : int
+        Number of states K (the thesis gives the true number).
+    online_m : int or None
+        None: merge among all N initial states (off-line, N <= 2000); m >= 2: the on-line variant with m
+        candidate states.
+    smoothing : float
+        Pseudo-count added to every T/E/pi entry of the counted model (0: unseen (s, a) rows stay empty).
+
+    After ``fit``: ``labels_`` (N,) and ``model_`` counted from them.
+    """
+
+    _parameter_constraints = {
+        "n_states": [Interval(int, 1, None)],
+        "online_m": [Interval(int, 2, None), None],
+        "smoothing": [Interval(float, 0.0, None)],
+    }
+
+    def __init__(self, n_states: int = 4, *, online_m: int | None = None, smoothing: float = 0.0) -> None:
+        self.n_states = n_states
+        self.online_m = online_m
+        self.smoothing = smoothing
+
+    def _check_data(self, trace: Trace) -> None:
+        super()._check_data(trace)
+        if self.online_m is None and trace.n_steps > OFFLINE_LIMIT:
+            raise TraceError(f"BFMM: off-line merging holds N x N tables and N = {trace.n_steps} > {OFFLINE_LIMIT}; "
+                             "set parameter 'online_m' (e.g. 50) for longer traces")
+
+    def _fit(self, trace: Trace) -> None:
+        self.labels_ = merge(trace.obs, trace.act, trace.lengths, self.n_states, n_obs=trace.n_obs,
+                             n_actions=trace.n_actions, online_m=self.online_m)
+        self.model_ = estimate_by_counting(self.labels_, trace.obs, trace.act, trace.lengths, self.n_states,
+                                           trace.n_obs, trace.n_actions, smoothing=self.smoothing)

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from statemerge.algorithms import belief as bel
-from statemerge.algorithms.planners import PLANNERS, Planner, goal_reward, make_planner, q_values
+from statemerge.algorithms.filtering import BeliefFilter
+from statemerge.algorithms.planners import PLANNERS, Policy, goal_reward, q_values, solve
 from statemerge.algorithms.pomdp import POMDP
 
 __all__ = [
@@ -70,7 +70,7 @@ def label_maps(world: POMDP, model: POMDP) -> tuple[np.ndarray, np.ndarray]:
     return obs_map, act_map
 
 
-def rollout(world: POMDP, goal: int, model: POMDP, planner: Planner, start: int, rng: np.random.Generator,
+def rollout(world: POMDP, goal: int, model: POMDP, planner: Policy, start: int, rng: np.random.Generator,
             obs_map: np.ndarray, act_map: np.ndarray, *, gamma: float = GAMMA, max_steps: int = MAX_STEPS,
             deterministic_world: bool | None = None) -> tuple[float, bool]:
     """One closed-loop run from true state ``start``. Returns (reward, used_random).
@@ -87,7 +87,8 @@ def rollout(world: POMDP, goal: int, model: POMDP, planner: Planner, start: int,
     seen: dict[tuple[int, bytes], int] = {}
     last_random = -1
     used_random = False
-    b, _ = bel.initial(int(obs_map[_draw(rng, world.E[s])]), model)
+    filt = BeliefFilter(model, reset="condition")
+    b, _ = filt.initial(int(obs_map[_draw(rng, world.E[s])]))
     for step in range(1, max_steps + 1):
         if det:
             key = (s, b.tobytes())
@@ -102,11 +103,11 @@ def rollout(world: POMDP, goal: int, model: POMDP, planner: Planner, start: int,
             s = _draw(rng, world.T[wa, s])
         if s == goal:
             return gamma ** step, used_random
-        b, _ = bel.update(b, a, int(obs_map[_draw(rng, world.E[s])]), model)
+        b, _ = filt.update(b, a, int(obs_map[_draw(rng, world.E[s])]))
     return 0.0, used_random
 
 
-def evaluate_planner(world: POMDP, goal: int, model: POMDP, planner: Planner, *, seed: int = 0,
+def evaluate_planner(world: POMDP, goal: int, model: POMDP, planner: Policy, *, seed: int = 0,
                      rollouts: int = 1, gamma: float = GAMMA, max_steps: int = MAX_STEPS) -> np.ndarray:
     """Mean reward of ``rollouts`` runs from each start state, shape (S_world,).
 
@@ -133,12 +134,12 @@ def evaluate_planner(world: POMDP, goal: int, model: POMDP, planner: Planner, *,
 def evaluate_model(world: POMDP, goal: int, goal_percept_label: str, model: POMDP, *,
                    planners: tuple[str, ...] | list[str] = PLANNERS, q_method: str = "qlearning",
                    depth_limit: int = 6, seed: int = 0, rollouts: int = 1, gamma: float = GAMMA,
-                   max_steps: int = MAX_STEPS) -> dict[str, float]:
+                   max_steps: int = MAX_STEPS, ties: str = "random") -> dict[str, float]:
     """Score (mean over start states) of each planner using ``model`` in ``world``.
 
     The goal percept is given by its label (e.g. "4"); a model that never saw it gets R = 0 and no AP goal.
     One Q (seeded by ``seed``) is shared by the MDP-based planners; each planner's runs use their own
-    stream derived from ``seed``.
+    stream derived from ``seed``, which also breaks the planners' ties (``ties``, see algorithms/planners.py).
     """
     labels = [str(x) for x in model.obs_labels] if model.obs_labels else [str(x) for x in world.obs_labels]
     goal_obs = labels.index(str(goal_percept_label)) if str(goal_percept_label) in labels else -1
@@ -147,7 +148,7 @@ def evaluate_model(world: POMDP, goal: int, goal_percept_label: str, model: POMD
         q = q_values(model, goal_reward(model, goal_obs), q_method, seed=seed, gamma=gamma)
     out: dict[str, float] = {}
     for i, kind in enumerate(planners):
-        pl = make_planner(kind, model, goal_obs, q=q, depth_limit=depth_limit)
+        pl = solve(kind, model, goal_obs, q=q, depth_limit=depth_limit, ties=ties)
         run_seed = int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
         per_start = evaluate_planner(world, goal, model, pl, seed=run_seed, rollouts=rollouts, gamma=gamma,
                                      max_steps=max_steps)

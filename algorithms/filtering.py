@@ -6,13 +6,19 @@ skips, so ``T[a]`` is cyclically banded: ``T[a, s, (s + d) mod K] != 0`` only fo
 emission tables that have zeros (as learned ones do) a localised belief is non-zero on a few
 states only; the filter then tracks that support and visits only it (see ``_filter_band``).
 
-Semantics (shared with the dense reference :func:`filter_dense`):
+Semantics (one definition, shared by :func:`filter_beliefs`, the dense reference :func:`filter_dense` and the
+step-by-step :class:`BeliefFilter` used in closed loop):
 
 * At an episode's first step ``b = b0 * E[:, o]`` normalised (``b0`` uniform by default);
   then ``b_t = normalise((b_{t-1} @ T[act[t-1]]) * E[:, o_t])``.
-* If the normaliser is 0 the observation was impossible: the belief is reset to uniform (not
-  conditioned on that observation, as in thesis 6.2 where the lost robot reports state 0) and
-  the reset is counted.  Episode starts are not resets.
+* ``o = -1`` is a percept the model never saw (an evaluator maps a world's percepts to the model's
+  by label); it has probability 0 under every state.
+* If the normaliser is 0 the observation was impossible and the belief is **reset**, by an explicit
+  policy: ``reset="condition"`` (thesis 3.2, the benchmark planners) restarts from ``b0`` updated with
+  the current percept, exactly like an episode start; ``reset="uniform"`` (thesis 6.2, localization:
+  the lost robot starts over knowing nothing) restarts from the uniform belief, not conditioned on
+  that percept. If conditioning leaves no mass either (no state emits the percept) the belief is
+  uniform. Every reset is counted, including an episode start whose percept no state emits.
 * The reported most likely state is the argmax of ``b_t``, ties to the lowest index.
 * :func:`filter_beliefs` sets belief entries below 1e-200 to 0 (subnormal arithmetic is ~100x
   slower); it agrees with :func:`filter_dense` to far better than 1e-12.
@@ -27,7 +33,11 @@ import numpy as np
 
 from statemerge.algorithms.pomdp import POMDP, episode_bounds
 
-__all__ = ["Band", "FilterResult", "to_band", "ring_band", "filter_beliefs", "filter_dense"]
+__all__ = ["Band", "FilterResult", "BeliefFilter", "RESETS", "to_band", "ring_band", "filter_beliefs",
+           "filter_dense"]
+
+#: the reset policies after an impossible observation (see the module docstring)
+RESETS = ("condition", "uniform")
 
 
 @dataclass
@@ -137,7 +147,7 @@ def _cyclic_support(cur):  # pragma: no cover - numba
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def _filter_band(offs, bandT, Et, b0, obs, act, starts, lengths, pad_lo, pad_hi,
-                 states, resets, beliefs, store, final, track):  # pragma: no cover - numba
+                 states, resets, beliefs, store, final, track, cond):  # pragma: no cover - numba
     """Banded forward filter. ``bandT[a, d, j] = P(j | j - offs[d], a)`` (indexed by target).
 
     The belief lives unnormalised in ``X[buf, pad_lo: pad_lo + K]`` with wrap-around copies on
@@ -266,8 +276,25 @@ def _filter_band(offs, bandT, Et, b0, obs, act, starts, lengths, pad_lo, pad_hi,
                     best = min(best, j if cur[j] == mx else K)
                 if track and 0 < nnz and 4 * nnz <= K:
                     new_lo, new_len = _cyclic_support(cur)
+            if not (tot > 0.0) and cond and t > s0:
+                # Impossible observation, reset="condition": restart from b0 updated with this percept.
+                mx = 0.0
+                best = K
+                for j in range(K):
+                    v = b0[j] * eo[j]
+                    v = v if v >= _FLUSH else 0.0
+                    cur[j] = v
+                    tot += v
+                    if v > mx:
+                        mx = v
+                        best = j
+                new_lo = 0
+                new_len = K
+                if tot > 0.0:
+                    resets[t] = True
+                    n_resets += 1
             if not (tot > 0.0):
-                # Impossible observation: lost; restart from uniform.
+                # Impossible observation (reset="uniform", or nothing emits it): lost; restart from uniform.
                 u = 1.0 / K
                 for j in range(K):
                     cur[j] = u
@@ -293,6 +320,11 @@ def _filter_band(offs, bandT, Et, b0, obs, act, starts, lengths, pad_lo, pad_hi,
     return n_resets, n_sparse
 
 
+def _check_reset(reset: str) -> None:
+    if reset not in RESETS:
+        raise ValueError(f"reset must be one of {RESETS}, got {reset!r}")
+
+
 def _inputs(T, E, obs, act, lengths):
     if isinstance(T, POMDP):
         E = T.E if E is None else E
@@ -310,22 +342,28 @@ def _inputs(T, E, obs, act, lengths):
     inside[bounds[1:] - 1] = False
     if N and (np.any(act[inside] < 0) or np.any(act[inside] >= band.n_actions)):
         raise ValueError("act must be in 0..A-1 on every step except an episode's last")
-    if N and (obs.min() < 0 or obs.max() >= E.shape[1]):
-        raise ValueError(f"obs must be in 0..{E.shape[1] - 1}")
+    if N and (obs.min() < -1 or obs.max() >= E.shape[1]):
+        raise ValueError(f"obs must be in -1..{E.shape[1] - 1} (-1: a percept the model never saw)")
+    # A percept the model never saw (-1) reads an extra all-zero column of E.
+    E = np.concatenate([E, np.zeros((E.shape[0], 1))], axis=1)
+    obs = np.where(obs < 0, E.shape[1] - 1, obs)
     return band, E, obs, act, lengths, bounds
 
 
 def filter_beliefs(T: Band | np.ndarray | POMDP, E: np.ndarray | None, obs: np.ndarray,
                    act: np.ndarray | None = None, lengths: np.ndarray | None = None,
                    b0: np.ndarray | None = None, return_beliefs: bool = False,
-                   track_support: bool = True) -> FilterResult:
+                   track_support: bool = True, reset: str = "condition") -> FilterResult:
     """Filter a trace; ``T`` is a :class:`Band`, a dense (A, K, K) array (its band is
     extracted) or a POMDP (then ``E`` may be None).  ``E`` (K, O).  ``act=None``: an HMM.
+    ``obs`` (N,) model symbol indices, -1 for a percept the model never saw; ``reset``: the
+    policy after an impossible observation, "condition" or "uniform" (module docstring).
 
     ``return_beliefs`` stores the full (N, K) belief array (N*K*8 bytes: keep N small).
     ``track_support`` skips the states whose belief is exactly 0 (same results; False forces a
     full pass every step, e.g. to measure the worst case).
     """
+    _check_reset(reset)
     band, E, obs, act, lengths, bounds = _inputs(T, E, obs, act, lengths)
     K = band.n_states
     N = obs.shape[0]
@@ -348,15 +386,17 @@ def filter_beliefs(T: Band | np.ndarray | POMDP, E: np.ndarray | None, obs: np.n
     beliefs = np.empty((N, K) if return_beliefs else (0, K))
     final = np.zeros(K)
     n, n_sparse = _filter_band(offs, bandT, np.ascontiguousarray(E.T), b0, obs, act, bounds[:-1].copy(), lengths,
-                     pad_lo, pad_hi, states, resets, beliefs, return_beliefs, final, track_support)
+                     pad_lo, pad_hi, states, resets, beliefs, return_beliefs, final, track_support,
+                     reset == "condition")
     return FilterResult(states=states, n_resets=int(n), reset=resets, final=final,
                         beliefs=beliefs if return_beliefs else None, n_sparse_steps=int(n_sparse))
 
 
 def filter_dense(T: np.ndarray | Band | POMDP, E: np.ndarray | None, obs: np.ndarray,
                  act: np.ndarray | None = None, lengths: np.ndarray | None = None,
-                 b0: np.ndarray | None = None) -> FilterResult:
+                 b0: np.ndarray | None = None, reset: str = "condition") -> FilterResult:
     """The plain numpy dense reference (one matrix-vector product per step); always stores beliefs."""
+    _check_reset(reset)
     if isinstance(T, POMDP):
         E = T.E if E is None else E
         T = T.T
@@ -375,6 +415,10 @@ def filter_dense(T: np.ndarray | Band | POMDP, E: np.ndarray | None, obs: np.nda
         prior = b0 if t in starts else b @ Td[act[t - 1]]
         b = prior * E[:, obs[t]]
         z = b.sum()
+        if z == 0 and reset == "condition" and t not in starts:
+            b = b0 * E[:, obs[t]]
+            z = b.sum()
+            resets[t] = z > 0
         if z > 0:
             b = b / z
         else:
@@ -383,3 +427,50 @@ def filter_dense(T: np.ndarray | Band | POMDP, E: np.ndarray | None, obs: np.nda
         beliefs[t] = b
     return FilterResult(states=np.argmax(beliefs, axis=1), n_resets=int(resets.sum()), reset=resets,
                         final=beliefs[-1].copy() if N else b0.copy(), beliefs=beliefs)
+
+
+class BeliefFilter:
+    """The step-by-step filter of a POMDP for closed-loop control (same semantics as :func:`filter_beliefs`).
+
+    ``initial(o)`` is the belief at an episode's first step, ``update(b, a, o)`` one prediction-estimation
+    step; both return ``(belief (S,), was_reset)``. ``o`` is a model symbol index (-1: unknown percept),
+    ``a`` a model action index.
+    """
+
+    def __init__(self, model: POMDP, *, reset: str = "condition", b0: np.ndarray | None = None) -> None:
+        _check_reset(reset)
+        self.model = model
+        self.reset = reset
+        S = model.n_states
+        self.b0 = np.full(S, 1.0 / S) if b0 is None else np.asarray(b0, dtype=float)
+
+    def _likelihood(self, obs: int) -> np.ndarray | None:
+        return self.model.E[:, obs] if 0 <= obs < self.model.n_obs else None
+
+    def _restart(self, lik: np.ndarray | None, condition: bool) -> tuple[np.ndarray, bool]:
+        if condition and lik is not None:
+            b = self.b0 * lik
+            z = b.sum()
+            if z > 0:
+                return b / z, True
+        return np.full(self.model.n_states, 1.0 / self.model.n_states), True
+
+    def initial(self, obs: int) -> tuple[np.ndarray, bool]:
+        """``b0 * E[:, obs]`` normalised; uniform (a reset) if no state emits ``obs``."""
+        lik = self._likelihood(obs)
+        if lik is not None:
+            b = self.b0 * lik
+            z = b.sum()
+            if z > 0:
+                return b / z, False
+        return self._restart(None, False)
+
+    def update(self, belief: np.ndarray, action: int, obs: int) -> tuple[np.ndarray, bool]:
+        """Predict with ``T[action]``, then condition on ``obs``; resets by the filter's policy."""
+        lik = self._likelihood(obs)
+        if lik is not None:
+            post = (belief @ self.model.T[action]) * lik
+            z = post.sum()
+            if z > 0:
+                return post / z, False
+        return self._restart(lik, self.reset == "condition")

@@ -79,7 +79,7 @@ def localize(model: POMDP, obs: np.ndarray, true_arc_m: np.ndarray, state_arc_m:
     over steps from the time to localize on (NaN if it never localizes); ``median_err_first_cm`` is
     over the steps from the first fix on.
     """
-    fr = filter_beliefs(model, None, np.asarray(obs, dtype=np.int64))
+    fr = filter_beliefs(model, None, np.asarray(obs, dtype=np.int64), reset="uniform")
     est = state_arc_m[fr.states]
     err = 100.0 * arc_distance(est, true_arc_m, perimeter_m)
     tl = time_to_localize(err, tol_cm)

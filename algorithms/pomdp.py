@@ -11,11 +11,11 @@ Conventions (used everywhere in ``statemerge.algorithms``):
 * ``pi[s]`` is the initial state distribution, shape ``(S,)``.
 * ``R[s]`` (optional) is a state reward, shape ``(S,)``.
 
-Traces are passed hmmlearn-style as flat arrays plus episode lengths:
-``obs`` (N,) int, ``act`` (N,) int with -1 for "no action" (the last step of
-an episode that ended in the goal), and ``lengths`` (E,) int summing to N.
-At step t the robot perceives ``obs[t]`` and then takes ``act[t]``; a
-transition t -> t+1 is counted only inside an episode.
+Traces are :class:`~statemerge.algorithms.trace.Trace` objects (flat ``obs``, ``act``
+and episode ``lengths``, hmmlearn-style); see algorithms/trace.py for the rules.
+
+The interface of a model is its arrays (``T``, ``E``, ``pi``, ``experienced``, ``R``) and
+:meth:`POMDP.check`, the consistency check any model can run before it is planned with.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["POMDP", "ModelCheckError", "episode_bounds", "transitions"]
+__all__ = ["POMDP", "ModelCheckError", "episode_bounds"]
 
 
 class ModelCheckError(ValueError):
@@ -69,18 +69,6 @@ class POMDP:
         if self.R is not None:
             self.R = np.asarray(self.R, dtype=float)
 
-    # POMDPs.jl-style tiny interface -------------------------------------------------
-    def transition(self, s: int, a: int) -> np.ndarray:
-        """P(s' | s, a), shape (S,). All zeros if (s, a) was never experienced."""
-        return self.T[a, s]
-
-    def observation(self, s: int) -> np.ndarray:
-        """P(o | s), shape (O,)."""
-        return self.E[s]
-
-    def reward(self, s: int) -> float:
-        return 0.0 if self.R is None else float(self.R[s])
-
     def check(self, atol: float = 1e-9) -> None:
         """Raise ModelCheckError unless shapes agree and every used row sums to 1."""
         A, S, S2 = self.T.shape if self.T.ndim == 3 else (None, None, None)
@@ -119,15 +107,6 @@ def episode_bounds(lengths: np.ndarray) -> np.ndarray:
     lengths = np.asarray(lengths, dtype=np.int64)
     return np.concatenate([[0], np.cumsum(lengths)])
 
-
-def transitions(act: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """Indices t (shape (M,)) such that t -> t+1 is a transition inside an episode with act[t] >= 0."""
-    N = int(np.sum(lengths))
-    ok = np.ones(N, dtype=bool)
-    ends = episode_bounds(lengths)[1:] - 1
-    ok[ends] = False
-    ok &= np.asarray(act) >= 0
-    return np.flatnonzero(ok)
 
 
 # --- Parquet round trip (schema statemerge.schemas.model.MODEL) -------------------------------

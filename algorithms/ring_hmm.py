@@ -10,12 +10,17 @@ The result is an HMM as a :class:`~statemerge.algorithms.pomdp.POMDP` with one a
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
+from statemerge.algorithms._validation import Interval, Options
+from statemerge.algorithms.base import Learner
 from statemerge.algorithms.pomdp import POMDP
+from statemerge.algorithms.trace import Trace, TraceError
 from statemerge.algorithms.vonmises import vonmises_emissions
 
-__all__ = ["COMPASS_LABELS", "count_emissions", "learn_ring_hmm", "ring_labels", "ring_transitions"]
+__all__ = ["RingHMM", "COMPASS_LABELS", "count_emissions", "learn_ring_hmm", "ring_labels", "ring_transitions"]
 
 COMPASS_LABELS = ["N", "NE", "E", "SE", "S", "SW", "W", "NW"]
 
@@ -75,3 +80,76 @@ def learn_ring_hmm(obs: np.ndarray, period: int, *, transition: str = "stochasti
     model = POMDP(T=T[None], E=E, pi=np.full(period, 1.0 / period), action_labels=["follow"],
                   obs_labels=COMPASS_LABELS[:n_obs] if n_obs == 8 else [str(i) for i in range(n_obs)])
     return model, info
+
+
+class RingHMM(Learner):
+    """The ring HMM of a robot circling a contour with period ``period`` (thesis 6.5-6.7) as an estimator.
+
+    Parameters
+    ----------
+    period : int
+        The period L in control steps (from :func:`~statemerge.algorithms.period.period_search`).
+    transition : str
+        "stochastic" (stay / advance / skip) or "deterministic" (advance).
+    p_stay : float
+        Prior probability of staying in a state (stochastic ring; renormalised with the other two).
+    p_advance : float
+        Prior probability of advancing by one state.
+    p_skip : float
+        Prior probability of skipping one state.
+    emission : str
+        "discrete" (counted, Algorithm 3) or "vonmises" (thesis 6.7).
+    exact_bins : bool
+        Von Mises: integrate the density over each compass bin instead of taking bin centres.
+    n_obs : int
+        Number of compass sectors.
+
+    ``fit(trace)`` takes a one-action compass trace (symbols 0..n_obs-1 in bearing order). After ``fit``:
+    ``model_`` (one action, "follow"), ``labels_`` (N,) = t mod L, and for von Mises ``mu_`` (L,) radians
+    and ``kappa_``.
+    """
+
+    _n_states_param = "period"
+    _parameter_constraints = {
+        "period": [Interval(int, 1, None)],
+        "transition": [Options(("stochastic", "deterministic"))],
+        "p_stay": [Interval(float, 0.0, 1.0, "both")],
+        "p_advance": [Interval(float, 0.0, 1.0, "both")],
+        "p_skip": [Interval(float, 0.0, 1.0, "both")],
+        "emission": [Options(("discrete", "vonmises"))],
+        "exact_bins": [bool],
+        "n_obs": [Interval(int, 1, None)],
+    }
+
+    def __init__(self, period: int = 1, *, transition: str = "stochastic", p_stay: float = 0.1,
+                 p_advance: float = 0.8, p_skip: float = 0.1, emission: str = "discrete", exact_bins: bool = False,
+                 n_obs: int = 8) -> None:
+        self.period = period
+        self.transition = transition
+        self.p_stay = p_stay
+        self.p_advance = p_advance
+        self.p_skip = p_skip
+        self.emission = emission
+        self.exact_bins = exact_bins
+        self.n_obs = n_obs
+
+    @classmethod
+    def _check_fixture(cls) -> tuple[dict[str, Any], Trace]:
+        """For the shared learner contract: a noisy one-action compass trace of period 12."""
+        rng = np.random.default_rng(0)
+        clean = np.repeat(np.arange(8), [2, 1, 2, 1, 2, 1, 2, 1])
+        obs = np.where(rng.random(120) < 0.1, rng.integers(0, 8, 120), np.tile(clean, 10))
+        return {"period": 12}, Trace(obs, np.r_[np.zeros(119, int), -1], [120], n_obs=8,
+                                     obs_labels=COMPASS_LABELS, action_labels=["follow"])
+
+    def _fit(self, trace: Trace) -> None:
+        if not trace.is_discrete or trace.obs.max() >= self.n_obs:
+            raise TraceError(f"RingHMM: observations must be compass symbols 0..{self.n_obs - 1}")
+        model, info = learn_ring_hmm(trace.obs, self.period, transition=self.transition, p_stay=self.p_stay,
+                                     p_advance=self.p_advance, p_skip=self.p_skip, emission=self.emission,
+                                     exact_bins=self.exact_bins, n_obs=self.n_obs)
+        self.model_ = model
+        self.labels_ = info["labels"]
+        if "mu" in info:
+            self.mu_ = info["mu"]
+            self.kappa_ = info["kappa"]

@@ -14,7 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from statemerge.algorithms._validation import Interval
 from statemerge.algorithms.baum_welch import (
+    BaumWelch,
     DiscreteEmission,
     Emission,
     _experienced,
@@ -25,8 +27,9 @@ from statemerge.algorithms.baum_welch import (
     random_model,
 )
 from statemerge.algorithms.pomdp import POMDP
+from statemerge.algorithms.trace import Trace
 
-__all__ = ["SGAResult", "project_simplex", "sga"]
+__all__ = ["SGA", "SGAResult", "project_simplex", "sga"]
 
 
 def project_simplex(V: np.ndarray) -> np.ndarray:
@@ -123,3 +126,37 @@ def sga(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None, k: 
     exp = _experienced(T, gamma, data, min_count)
     return SGAResult(model=_to_pomdp(T, pi, em, exp), emission=em, history=histories[r],
                      histories=histories, best=r)
+
+
+class SGA(BaumWelch):
+    """Steepest gradient ascent in log-likelihood (thesis 4.1), projected onto the simplex, as an estimator.
+
+    Parameters
+    ----------
+    n_states : int
+        Number of hidden states K.
+    n_restarts : int
+        Random initialisations (seeded by ``seed``); the best final likelihood wins.
+    tol : float
+        Stop when an iteration changes log L by less than this many nats.
+    max_iter : int
+        Iterations per restart.
+    seed : int
+        Seed of the random initialisations.
+    eta : float
+        The learning rate of 4.1 (the gradient is averaged over the cases that contribute to it).
+
+    Results as :class:`~statemerge.algorithms.baum_welch.BaumWelch` (``converged_`` is always False).
+    """
+
+    _parameter_constraints = {**BaumWelch._parameter_constraints, "eta": [Interval(float, 0.0, None, "neither")]}
+
+    def __init__(self, n_states: int = 4, *, n_restarts: int = 5, tol: float = 1e-4, max_iter: int = 200,
+                 seed: int = 0, eta: float = 0.1) -> None:
+        super().__init__(n_states, n_restarts=n_restarts, tol=tol, max_iter=max_iter, seed=seed)
+        self.eta = eta
+
+    def _run(self, trace: Trace) -> SGAResult:  # type: ignore[override]
+        return sga(trace.obs, trace.act, trace.lengths, self.n_states, eta=self.eta, n_actions=trace.n_actions,
+                   n_obs=trace.n_obs, n_restarts=self.n_restarts, tol=self.tol, max_iter=self.max_iter,
+                   seed=self.seed)

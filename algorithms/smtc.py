@@ -7,14 +7,14 @@ Two implementations share one definition of the result:
 * ``method="fast"`` (default, :mod:`statemerge.algorithms.smtc_fast`): never forms M; returns exactly
   the same spanning-tree weights and the same partition.
 
-Similarity (Algorithm 1, 0-based, pairs i > j).  A *transition* at step t exists when t is not the last
-step of its episode and ``act[t] >= 0`` (:func:`valid_transitions`); matching never crosses an episode
-boundary.  If ``obs[i] == obs[j]``: c = 1; the forward loop runs while both steps have a transition and
-the actions agree: equal next observations add 1 to f, a different next observation sets c = f = 0 and
-stops (the trajectories contradict each other); the loop also stops (keeping c, f) at an action mismatch
-or when either trajectory has no further transition.  The backward loop counts b = the number of
-matching (previous action, observation) pairs going back, stopping at a mismatch or at an episode start.
-It is *not* reset by a forward contradiction.  If the observations differ, c = b = f = 0.
+Similarity (Algorithm 1, 0-based, pairs i > j). A *transition* at step t exists when t is not the last
+step of its episode (``Trace.has_transition``); matching never crosses an episode boundary. If ``obs[i]
+== obs[j]``: c = 1; the forward loop runs while both steps have a transition and the actions agree:
+equal next observations add 1 to f, a different next observation sets c = f = 0 and stops (the
+trajectories contradict each other); the loop also stops (keeping c, f) at an action mismatch or when
+either trajectory has no further transition. The backward loop counts b = the number of matching
+(previous action, observation) pairs going back, stopping at a mismatch or at an episode start. It is
+*not* reset by a forward contradiction. If the observations differ, c = b = f = 0.
 M = the sum of the letters of the variant ("c", "b", "f", "cb", "cf", "bf", "cbf").
 
 Clustering.  M is a similarity, so the tree is the *maximum* spanning tree (Kruskal on -M).  The
@@ -30,41 +30,16 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["VARIANTS", "similarity_matrix", "cluster", "spanning_tree_weights", "valid_transitions",
-           "variant_coefficients", "check_trace", "reference_tree", "cut_tree"]
+from statemerge.algorithms._common import find_root as _find
+from statemerge.algorithms._common import relabel_first_appearance, trace_arrays
+from statemerge.algorithms._validation import Interval, Options
+from statemerge.algorithms.base import Learner
+from statemerge.algorithms.counting import estimate_by_counting
+from statemerge.algorithms.smtc_fast import VARIANTS, fast_cluster, fast_tree_weights, variant_coefficients
+from statemerge.algorithms.trace import Trace
 
-VARIANTS = ("c", "b", "f", "cb", "cf", "bf", "cbf")
-
-
-def variant_coefficients(variant: str) -> tuple[int, int, int]:
-    """(alpha_c, alpha_b, alpha_f): 1 where the letter is part of the variant."""
-    if variant not in VARIANTS:
-        raise ValueError(f"SMTC variant must be one of {VARIANTS}, got {variant!r}")
-    return int("c" in variant), int("b" in variant), int("f" in variant)
-
-
-def check_trace(obs, act, lengths) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The trace as int64 arrays; raises ValueError on inconsistent shapes."""
-    obs = np.ascontiguousarray(obs, dtype=np.int64)
-    act = np.ascontiguousarray(act, dtype=np.int64)
-    lengths = np.ascontiguousarray(lengths, dtype=np.int64)
-    if obs.ndim != 1 or act.shape != obs.shape:
-        raise ValueError(f"obs and act must be 1-D of equal length, got {obs.shape} and {act.shape}")
-    if lengths.ndim != 1 or np.any(lengths < 1) or int(lengths.sum()) != obs.size:
-        raise ValueError(f"lengths must be positive and sum to N={obs.size}, got sum {int(lengths.sum())}")
-    if obs.size and obs.min() < 0:
-        raise ValueError("observations must be non-negative indices")
-    return obs, act, lengths
-
-
-def valid_transitions(act: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """Bool (N,): step t has a transition t -> t+1 inside its episode with a real action."""
-    n = int(np.sum(lengths))
-    ok = np.asarray(act) >= 0
-    ends = np.cumsum(lengths) - 1
-    ok = ok.copy()
-    ok[ends] = False
-    return ok[:n]
+__all__ = ["SMTC", "VARIANTS", "similarity_matrix", "cluster", "spanning_tree_weights", "variant_coefficients",
+           "reference_tree", "cut_tree"]
 
 
 @njit(cache=True)
@@ -101,22 +76,9 @@ def _compute_distances(obs, act, valid, ac, ab, af):  # pragma: no cover - numba
 
 def similarity_matrix(obs, act, lengths, variant: str = "cbf") -> np.ndarray:
     """Algorithm 1: the (N, N) int32 similarity matrix M of the variant (diagonal 0)."""
-    obs, act, lengths = check_trace(obs, act, lengths)
+    obs, act, lengths, valid = trace_arrays(obs, act, lengths)
     ac, ab, af = variant_coefficients(variant)
-    valid = valid_transitions(act, lengths)
     return _compute_distances(obs, act, valid, ac, ab, af)
-
-
-@njit(cache=True)
-def _find(parent, x):  # pragma: no cover - numba
-    root = x
-    while parent[root] != root:
-        root = parent[root]
-    while parent[x] != root:
-        nxt = parent[x]
-        parent[x] = root
-        x = nxt
-    return root
 
 
 @njit(cache=True)
@@ -138,15 +100,6 @@ def _kruskal_order(ii, jj, n):  # pragma: no cover - numba
             out[m] = e
             m += 1
     return out[:m]
-
-
-def relabel_first_appearance(root: np.ndarray) -> np.ndarray:
-    """Cluster ids 0.. in order of first appearance of each root in the trace, int64 (N,)."""
-    _, first, inv = np.unique(root, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.size)
-    return rank[inv].astype(np.int64)
 
 
 def _reference_tree(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -190,26 +143,60 @@ def cluster(obs, act, lengths, k: int, variant: str = "cbf", method: str = "fast
     """
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
-    obs, act, lengths = check_trace(obs, act, lengths)
+    obs, act, lengths, _ = trace_arrays(obs, act, lengths)
     variant_coefficients(variant)
     if method == "reference":
         return _reference_cluster(obs, act, lengths, k, variant)
     if method == "fast":
-        from statemerge.algorithms.smtc_fast import fast_cluster
-
         return fast_cluster(obs, act, lengths, k, variant)
     raise ValueError(f"method must be 'fast' or 'reference', got {method!r}")
 
 
 def spanning_tree_weights(obs, act, lengths, variant: str = "cbf", method: str = "fast") -> np.ndarray:
     """The N-1 maximum-spanning-tree edge weights of M, sorted in decreasing order (int64)."""
-    obs, act, lengths = check_trace(obs, act, lengths)
+    obs, act, lengths, _ = trace_arrays(obs, act, lengths)
     variant_coefficients(variant)
     if method == "reference":
         _, _, w = _reference_tree(similarity_matrix(obs, act, lengths, variant))
         return np.sort(w)[::-1]
     if method == "fast":
-        from statemerge.algorithms.smtc_fast import fast_tree_weights
-
         return fast_tree_weights(obs, act, lengths, variant)
     raise ValueError(f"method must be 'fast' or 'reference', got {method!r}")
+
+
+class SMTC(Learner):
+    """State Merging by Trajectory Clustering (thesis 5.2, Algorithm 1) as an estimator.
+
+    Parameters
+    ----------
+    n_states : int
+        Number of states K (the thesis gives the true number).
+    variant : str
+        Similarity: the sum of the c(urrent), b(ackward) and f(orward) match lengths named by its letters.
+    method : str
+        "fast": the O(N log N) suffix-array Kruskal; "reference": the full N x N matrix (same result).
+    smoothing : float
+        Pseudo-count added to every T/E/pi entry of the counted model (0: unseen (s, a) rows stay empty).
+
+    After ``fit``: ``labels_`` (N,) the state of every step (0..K-1, by first appearance) and ``model_``,
+    the POMDP counted from those labels.
+    """
+
+    _parameter_constraints = {
+        "n_states": [Interval(int, 1, None)],
+        "variant": [Options(VARIANTS)],
+        "method": [Options(("fast", "reference"))],
+        "smoothing": [Interval(float, 0.0, None)],
+    }
+
+    def __init__(self, n_states: int = 4, *, variant: str = "cbf", method: str = "fast",
+                 smoothing: float = 0.0) -> None:
+        self.n_states = n_states
+        self.variant = variant
+        self.method = method
+        self.smoothing = smoothing
+
+    def _fit(self, trace: Trace) -> None:
+        self.labels_ = cluster(trace.obs, trace.act, trace.lengths, self.n_states, self.variant, self.method)
+        self.model_ = estimate_by_counting(self.labels_, trace.obs, trace.act, trace.lengths, self.n_states,
+                                           trace.n_obs, trace.n_actions, smoothing=self.smoothing)

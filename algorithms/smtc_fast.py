@@ -37,15 +37,20 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from statemerge.algorithms.smtc import (
-    _find,  # union-find with path compression, shared with the reference's Kruskal
-    check_trace,
-    relabel_first_appearance,
-    valid_transitions,
-    variant_coefficients,
-)
+from statemerge.algorithms._common import find_root as _find
+from statemerge.algorithms._common import relabel_first_appearance, trace_arrays
 
-__all__ = ["fast_cluster", "fast_tree_weights", "candidate_edges"]
+__all__ = ["VARIANTS", "variant_coefficients", "fast_cluster", "fast_tree_weights", "candidate_edges"]
+
+#: SMTC similarity variants: which of the c(urrent), b(ackward), f(orward) match lengths are summed
+VARIANTS = ("c", "b", "f", "cb", "cf", "bf", "cbf")
+
+
+def variant_coefficients(variant: str) -> tuple[int, int, int]:
+    """(alpha_c, alpha_b, alpha_f): 1 where the letter is part of the variant."""
+    if variant not in VARIANTS:
+        raise ValueError(f"SMTC variant must be one of {VARIANTS}, got {variant!r}")
+    return int("c" in variant), int("b" in variant), int("f" in variant)
 
 
 # --- 1. suffix array of the backward strings --------------------------------------------------------
@@ -398,7 +403,7 @@ def _candidate_arrays(obs, act, lengths, variant: str, timings: dict | None = No
     t0 = time.perf_counter()
     ac, ab, af = variant_coefficients(variant)
     n = obs.size
-    valid = valid_transitions(act, lengths)
+    valid = trace_arrays(obs, act, lengths)[3]
     # part = next action, or a unique negative id when the step has no transition
     part = np.where(valid, act, -1 - np.arange(n, dtype=np.int64)).astype(np.int64)
     sa, key0 = _backward_suffix_array(obs, act, valid)
@@ -444,7 +449,7 @@ def candidate_edges(obs, act, lengths, variant: str = "cbf") -> tuple[np.ndarray
 
     Every edge of the reference maximum spanning tree with w >= 1 is among them (with its true weight).
     """
-    obs, act, lengths = check_trace(obs, act, lengths)
+    obs, act, lengths, _ = trace_arrays(obs, act, lengths)
     if obs.size < 2:
         e = np.zeros(0, np.int64)
         return e, e, e
@@ -526,7 +531,7 @@ def fast_cluster(obs, act, lengths, k: int, variant: str = "cbf", timings: dict 
     """
     import time
 
-    obs, act, lengths = check_trace(obs, act, lengths)
+    obs, act, lengths, _ = trace_arrays(obs, act, lengths)
     n = obs.size
     if k >= n:
         return np.arange(n, dtype=np.int64)
@@ -548,7 +553,7 @@ def fast_cluster(obs, act, lengths, k: int, variant: str = "cbf", timings: dict 
 
 def fast_tree_weights(obs, act, lengths, variant: str = "cbf") -> np.ndarray:
     """The N-1 spanning-tree weights, sorted decreasing, equal to the reference's."""
-    obs, act, lengths = check_trace(obs, act, lengths)
+    obs, act, lengths, _ = trace_arrays(obs, act, lengths)
     n = obs.size
     if n < 2:
         return np.zeros(0, dtype=np.int64)

@@ -41,3 +41,14 @@ STATE_LABELS = TableSchema(
     ),
     doc="The learned state label of every trace step (SMTC, BFMM, Viterbi of BW).",
 )
+
+LEARNING_HISTORY = TableSchema(
+    name="learning_history",
+    fields=(
+        pa.field("restart", pa.int32(), False),
+        pa.field("iteration", pa.int32(), False),
+        pa.field("loglik", pa.float64(), False),
+        pa.field("best", pa.bool_(), False),
+    ),
+    doc="log P(trace | parameters after `iteration` updates), nats, per restart; best marks the returned one.",
+)

@@ -41,7 +41,8 @@ def score_models(models: list[tuple[str, object]], *, world: str, trial: int, pl
     rows: dict[str, list] = {"world": [], "learner": [], "planner": [], "trial": [], "reward": []}
     for name, model in models:
         got = evaluate_model(w.model, w.goal, str(w.goal_percept), model, planners=tuple(planners),
-                             q_method=q_method, depth_limit=depth_limit, seed=seed, rollouts=rollouts)
+                             q_method=q_method, depth_limit=depth_limit, seed=seed, rollouts=rollouts,
+                             ties="lowest")
         for p in planners:
             rows["world"].append(world)
             rows["learner"].append(name)

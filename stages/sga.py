@@ -1,40 +1,43 @@
 """Learner stage: steepest gradient ascent in likelihood (thesis 4.1), projected onto the simplex.
 
-Same input and outputs as ``baum_welch`` (MODEL, LEARNING_HISTORY, STATE_LABELS by Viterbi).
+Same input and outputs as ``baum_welch`` (MODEL, LEARNING_HISTORY, STATE_LABELS by Viterbi). A thin
+adapter over :class:`statemerge.algorithms.sga.SGA`.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import polars as pl
 
-from statemerge.algorithms.sga import sga
-from statemerge.pipeline import Input, Param, Table, stage
-from statemerge.schemas.model import MODEL, STATE_LABELS
+from statemerge.algorithms.sga import SGA
+from statemerge.pipeline import Input, Table, stage
+from statemerge.schemas.model import LEARNING_HISTORY, MODEL, STATE_LABELS
 from statemerge.schemas.trace import TRACE
-from statemerge.stages._trace_arrays import trace_to_arrays
-from statemerge.stages.baum_welch import (
-    COMMON_PARAMS,
-    LEARNING_HISTORY,
-    check_trace,
+from statemerge.stages._shared import (
+    estimator_kwargs,
     example_trace,
-    fitted_outputs,
+    history_frame,
+    model_table,
+    params_of,
+    read_trace,
+    state_labels,
 )
+
+RENAME = {"n_states": "k"}
 
 
 @stage(
     name="sga",
     kind="learner",
     inputs={"trace": Input(TRACE)},
-    params=[*COMMON_PARAMS,
-            Param("eta", float, default=0.1, gt=0.0, doc="learning rate of 4.1 (gradient averaged over cases)")],
+    params=params_of(SGA, rename=RENAME),
     outputs={"model": Table(MODEL), "history": Table(LEARNING_HISTORY), "labels": Table(STATE_LABELS)},
     example=lambda: ({"trace": example_trace()}, {"k": 2, "n_restarts": 2, "max_iter": 10, "eta": 0.05}),
 )
-def sga_stage(trace: pl.DataFrame, *, k: int, n_restarts: int, tol: float, max_iter: int, seed: int,
-              eta: float) -> dict:
+def sga_stage(trace: pl.DataFrame, **params: Any) -> dict[str, Any]:
     """Steepest gradient ascent in log-likelihood with k states, projected onto the simplex."""
-    ta = trace_to_arrays(trace)
-    check_trace(ta)
-    res = sga(ta.obs, ta.act, ta.lengths, k, eta=eta, n_actions=max(1, len(ta.action_labels)),
-              n_obs=len(ta.obs_labels), n_restarts=n_restarts, tol=tol, max_iter=max_iter, seed=seed)
-    return fitted_outputs(ta, res)
+    rows = read_trace(trace)
+    est = SGA(**estimator_kwargs(params, rename=RENAME)).fit(rows.trace)
+    return {"model": model_table(est.model_), "history": history_frame(est.histories_, est.best_restart_),
+            "labels": state_labels(rows, est.labels_)}

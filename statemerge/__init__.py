@@ -1,9 +1,33 @@
 """statemerge: probabilistic models of robots learned from execution traces by state aggregation.
 
-The importable code lives under this one namespace (``statemerge.pipeline``,
-``statemerge.stages``, ``statemerge.datasets``, ``statemerge.schemas``,
-``statemerge.algorithms``), mapped onto the repository's top-level folders
-``pipeline/``, ``stages/``, ``datasets/``, ``schemas/`` and ``algorithms/``.
+The library API (learners, planners, the trace type, the belief filter, the quantizer) is importable from
+here, e.g. ``from statemerge import SMTC, Trace, solve`` (see ``statemerge.algorithms`` and docs/api.md).
+The pipeline lives under ``statemerge.pipeline`` (framework), ``statemerge.stages``, ``statemerge.datasets``
+and ``statemerge.schemas``; the folders ``pipeline/``, ``stages/``, ``datasets/``, ``schemas/`` and
+``algorithms/`` of the repository are those packages (``statemerge/<folder>`` is a symlink to each).
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
 __version__ = "0.1.0"
+
+if TYPE_CHECKING:  # pragma: no cover
+    from statemerge.algorithms import *  # noqa: F403
+
+
+def __getattr__(name: str) -> Any:
+    # Resolved lazily, like statemerge.algorithms itself: `import statemerge.pipeline` stays light and the
+    # pipeline's code versions do not depend on every algorithm module.
+    from statemerge import algorithms
+
+    if name in algorithms.EXPORTS:
+        return getattr(algorithms, name)
+    raise AttributeError(f"module 'statemerge' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    from statemerge import algorithms
+
+    return sorted(set(globals()) | set(algorithms.EXPORTS))

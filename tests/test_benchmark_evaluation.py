@@ -30,7 +30,7 @@ OPTIMAL = {
 def test_true_model_reproduces_table_5_5(q_method):
     for name in WORLD_NAMES:
         w = make_world(name)
-        got = evaluate_model(w.model, w.goal, str(w.goal_percept), w.model, q_method=q_method,
+        got = evaluate_model(w.model, w.goal, str(w.goal_percept), w.model, q_method=q_method, ties="lowest",
                              rollouts=100, seed=11)
         for p in PLANNERS:
             thesis = thesis_value("5.5", name, p)
@@ -47,7 +47,7 @@ def test_true_model_reproduces_table_5_5(q_method):
 def test_harder4_al_exact_values():
     # belief (0.5, 0.5) over states 1, 2: MLS/Voting take a1 forever from 1 and 2 -> (0 + 0 + .9 + 1)/4
     w = make_world("harder4_al")
-    got = evaluate_model(w.model, w.goal, "3", w.model, q_method="value_iteration")
+    got = evaluate_model(w.model, w.goal, "3", w.model, q_method="value_iteration", ties="lowest")
     assert got["MLS"] == pytest.approx(0.475) and got["Voting"] == pytest.approx(0.475)
     assert got["AP"] == pytest.approx(0.475)
     assert got["QMDP"] == pytest.approx((0.6561 + 0.81 + 0.9 + 1) / 4)
@@ -81,13 +81,13 @@ def test_learned_model_with_other_labels_and_state_order():
     m = POMDP(T=T, E=E, pi=w.model.pi[perm], action_labels=list(w.model.action_labels),
               obs_labels=[w.model.obs_labels[i] for i in operm])
     assert np.array_equal(inv[perm], np.arange(w.n_states))
-    got = evaluate_model(w.model, w.goal, str(w.goal_percept), m, planners=("QMDP",),
+    got = evaluate_model(w.model, w.goal, str(w.goal_percept), m, planners=("QMDP",), ties="lowest",
                          q_method="value_iteration")
     assert got["QMDP"] == pytest.approx(thesis_value("5.5", "harder8_al", "QMDP"), abs=0.005)
     # a model that knows none of the percepts has no goal: Q = 0, so a1 (lowest) always; in Harder 8 that
     # only reaches the goal from state 7 (and the goal start earns 1)
     m2 = POMDP(T=T, E=E, pi=m.pi, action_labels=m.action_labels, obs_labels=[f"x{i}" for i in range(8)])
-    got2 = evaluate_model(w.model, w.goal, str(w.goal_percept), m2, planners=("MLS",))
+    got2 = evaluate_model(w.model, w.goal, str(w.goal_percept), m2, planners=("MLS",), ties="lowest")
     assert got2["MLS"] == pytest.approx((1 + 0.9) / 8)
 
 
@@ -121,7 +121,7 @@ def test_thesis_tables_module_shape():
 def test_loop_shortcut_changes_nothing():
     """Stopping a run whose (state, belief) repeats gives the same rewards as running all 250 steps."""
     from statemerge.algorithms.evaluation import label_maps, rollout
-    from statemerge.algorithms.planners import make_planner
+    from statemerge.algorithms.planners import solve
 
     w = make_world("hard8_al")
     rng = np.random.default_rng(5)
@@ -130,7 +130,7 @@ def test_loop_shortcut_changes_nothing():
               obs_labels=w.model.obs_labels)
     om, am = label_maps(w.model, m)
     for kind in ("MLS", "Voting", "QMDP", "AP"):
-        pl = make_planner(kind, m, 6, q_method="value_iteration", depth_limit=3)
+        pl = solve(kind, m, 6, q_method="value_iteration", depth_limit=3)
         for s in range(8):
             a = rollout(w.model, 7, m, pl, s, np.random.default_rng(s), om, am, deterministic_world=True)
             b = rollout(w.model, 7, m, pl, s, np.random.default_rng(s), om, am, deterministic_world=False)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from statemerge.algorithms.pomdp import transitions
+from statemerge.algorithms.trace import Trace
 from statemerge.datasets.benchmark_worlds import (
     WORLD_NAMES,
     BenchmarkEnv,
@@ -74,7 +74,7 @@ def test_exploration_trace_protocol():
     assert all(tr.states[s] != w.goal for s in starts[1:])
     assert np.all(tr.act[tr.states != w.goal] >= 0)
     # each logged transition follows the world
-    for t in transitions(tr.act, tr.lengths):
+    for t in Trace(tr.obs, tr.act, tr.lengths).transitions():
         assert w.model.T[tr.act[t], tr.states[t], tr.states[t + 1]] == 1.0
     assert len(tr.lengths) > 5   # Easy 4 reaches the goal often
 

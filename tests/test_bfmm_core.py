@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from statemerge.algorithms import bfmm
-from statemerge.algorithms.smtc import relabel_first_appearance
+from statemerge.algorithms._common import relabel_first_appearance
 
 
 def _ring(n_states: int, n: int, seed: int):

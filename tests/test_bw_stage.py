@@ -7,8 +7,8 @@ import pytest
 
 from statemerge.algorithms.baum_welch import log_likelihood
 from statemerge.algorithms.pomdp import from_table
-from statemerge.stages._trace_arrays import trace_to_arrays
-from statemerge.stages.baum_welch import baum_welch_stage, example_trace
+from statemerge.stages._shared import example_trace, read_trace
+from statemerge.stages.baum_welch import baum_welch_stage
 from statemerge.stages.sga import sga_stage
 
 
@@ -21,7 +21,7 @@ def test_learner_stage_outputs(which):
         out = sga_stage.func(trace, k=2, n_restarts=3, tol=0.0, max_iter=15, seed=1, eta=0.05)
     model = from_table(out["model"])
     model.check()
-    ta = trace_to_arrays(trace)
+    ta = read_trace(trace).trace
     assert model.action_labels == list(ta.action_labels) == ["a1", "a2"]
     assert model.obs_labels == list(ta.obs_labels)
     hist = out["history"]

@@ -72,16 +72,22 @@ def test_dense_model_input_and_band_round_trip():
     assert np.max(np.abs(fast.beliefs - ref.beliefs)) <= 1e-12
 
 
-def test_impossible_observation_resets_to_uniform():
+def test_impossible_observation_resets_by_the_chosen_policy():
     K = 4
     band = ring_band(K, 0.0, 1.0, 0.0)  # deterministic advance
     E = np.eye(K)
     obs = np.array([0, 1, 3, 0, 1])  # 1 -> 3 is impossible (the ring goes 1 -> 2)
-    r = filter_beliefs(band, E, obs, return_beliefs=True)
+    r = filter_beliefs(band, E, obs, return_beliefs=True, reset="uniform")
     assert r.n_resets == 1
     assert r.reset.tolist() == [False, False, True, False, False]
     np.testing.assert_allclose(r.beliefs[2], 0.25)
     assert r.states.tolist() == [0, 1, 0, 0, 1]  # reset reports state 0; then obs 0 localises
+    c = filter_beliefs(band, E, obs, return_beliefs=True, reset="condition")
+    assert c.reset.tolist() == [False, False, True, False, False]
+    np.testing.assert_allclose(c.beliefs[2], [0, 0, 0, 1])  # restarted, then conditioned on percept 3
+    assert c.states.tolist() == [0, 1, 3, 0, 1]
+    with pytest.raises(ValueError, match="reset must be one of"):
+        filter_beliefs(band, E, obs, reset="keep")
 
 
 def test_b0_and_validation():

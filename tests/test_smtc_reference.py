@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from statemerge.algorithms import smtc
+from statemerge.algorithms._common import relabel_first_appearance
 
 
 def _pairs(M: np.ndarray) -> dict[tuple[int, int], int]:
@@ -88,7 +89,7 @@ def test_fully_observable_world_recovered_exactly(variant, method):
     states, act = _ring_trace(6, 240, seed=4)
     obs = (states * 5 + 3) % 6  # a relabelled percept per state: fully observable
     labels = smtc.cluster(obs, act, [240], 6, variant, method=method)
-    assert np.array_equal(labels, smtc.relabel_first_appearance(states))
+    assert np.array_equal(labels, relabel_first_appearance(states))
 
 
 def test_bad_inputs():

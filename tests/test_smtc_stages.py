@@ -8,7 +8,7 @@ import pytest
 
 from statemerge.algorithms.pomdp import from_table
 from statemerge.pipeline import InputError
-from statemerge.stages._trace_arrays import action_index, obs_index, trace_to_arrays
+from statemerge.stages._shared import read_trace
 from statemerge.stages.bfmm import bfmm_stage
 from statemerge.stages.estimate import estimate_stage
 from statemerge.stages.oracle import oracle_stage
@@ -39,18 +39,22 @@ def ring_trace(n_states: int = 4, n: int = 120, seed: int = 0):
     return df[order], truth[order], s
 
 
-def test_trace_to_arrays_conventions():
+def test_read_trace_conventions():
     df, _, s = ring_trace()
-    ta = trace_to_arrays(df)
+    rows = read_trace(df)
+    ta = rows.trace
     assert ta.action_labels == ("left", "right")  # sorted labels
     assert ta.obs_labels == ("5", "15", "25", "35")  # sorted numeric symbols, as str
     assert ta.lengths.tolist() == [60, 60]
     assert np.array_equal(ta.obs, s)  # rows back in (episode, step) order
     assert ta.act[59] == -1 and ta.act[-1] == -1 and set(ta.act[:59]) <= {0, 1}
-    assert obs_index(ta.obs_labels, 25) == 2 and obs_index(ta.obs_labels, 7) == -1
-    assert action_index(ta.action_labels, "right") == 1
+    assert rows.episode[60] == 1 and rows.step[60] == 0
     with pytest.raises(InputError, match="obs"):
-        trace_to_arrays(df.with_columns(pl.lit(None, dtype=pl.Int32).alias("obs")))
+        read_trace(df.with_columns(pl.lit(None, dtype=pl.Int32).alias("obs")))
+    srt = df.sort(["episode", "step"])
+    bad = srt.with_columns(srt["action"].scatter(3, None))
+    with pytest.raises(InputError, match="episode 0, step 3: no action"):
+        read_trace(bad)
 
 
 @pytest.mark.parametrize("which", ["smtc", "bfmm"])
@@ -59,10 +63,10 @@ def test_learners_recover_fully_observable_ring(which):
     if which == "smtc":
         out = smtc_stage.func(df, k=4, variant="cbf", method="fast", smoothing=0.0)
     else:
-        out = bfmm_stage.func(df, k=4, online_m=0, smoothing=0.0)
+        out = bfmm_stage.func(df, k=4, online_m=None, smoothing=0.0)
     model = from_table(out["model"])
     model.check()
-    oracle = from_table(oracle_stage.func(df, truth, k=0, smoothing=0.0)["model"])
+    oracle = from_table(oracle_stage.func(df, truth, k=None, smoothing=0.0)["model"])
     # learned states are the true ones up to a relabelling; compare through the percepts
     perm = np.argmax(model.E, axis=1)
     operm = np.argmax(oracle.E, axis=1)
@@ -74,15 +78,15 @@ def test_learners_recover_fully_observable_ring(which):
     assert model.action_labels == ["left", "right"] and model.obs_labels == ["5", "15", "25", "35"]
     labels = out["labels"].sort(["episode", "step"])
     assert labels.height == 120
-    est = from_table(estimate_stage.func(df, out["labels"], k=0, smoothing=0.0)["model"])
+    est = from_table(estimate_stage.func(df, out["labels"], k=None, smoothing=0.0)["model"])
     assert np.allclose(est.T, model.T) and np.allclose(est.E, model.E)
 
 
 def test_oracle_counts_true_states():
     df, truth, s = ring_trace()
-    m = from_table(oracle_stage.func(df, truth, k=0, smoothing=0.0)["model"])
+    m = from_table(oracle_stage.func(df, truth, k=None, smoothing=0.0)["model"])
     assert np.allclose(m.E, np.eye(4))
     # in the ring "right" (index 1) moves s -> s+1
     assert np.allclose(m.T[1], np.roll(np.eye(4), 1, axis=1))
     with pytest.raises(InputError, match="truth"):
-        oracle_stage.func(df, truth.head(10), k=0, smoothing=0.0)
+        oracle_stage.func(df, truth.head(10), k=None, smoothing=0.0)
