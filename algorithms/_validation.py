@@ -60,6 +60,7 @@ class Interval:
             return False
         if isinstance(value, float) and not math.isfinite(value):
             return False
+        value = float(value)
         lo_ok = self.left is None or (value >= self.left if self.closed in ("left", "both") else value > self.left)
         hi_ok = self.right is None or (value <= self.right if self.closed in ("right", "both") else value < self.right)
         return bool(lo_ok and hi_ok)

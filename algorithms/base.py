@@ -35,7 +35,7 @@ class NotFittedError(RuntimeError, AttributeError):
     """An estimator used before ``fit``."""
 
 
-class Estimator(BaseEstimator):  # type: ignore[misc]
+class Estimator(BaseEstimator):
     """``get_params``/``set_params``/``repr`` from scikit-learn, plus the constraint check."""
 
     #: parameter name -> list of constraints (Interval, Options, a type, None, ...); see _validation.

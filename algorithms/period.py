@@ -107,7 +107,7 @@ def mismatch(obs: np.ndarray, lags: np.ndarray, n: int, n_dirs: int = 8, partial
         raise ValueError("every candidate period l needs n * l <= N")
     if len(o) and (o.min() < 0 or o.max() >= n_dirs):
         raise ValueError(f"compass symbols must be in 0..{n_dirs - 1}")
-    M = circular_distance(np.arange(n_dirs)[:, None], np.arange(n_dirs)[None, :], n_dirs).astype(np.int64)
+    M = np.asarray(circular_distance(np.arange(n_dirs)[:, None], np.arange(n_dirs)[None, :], n_dirs), dtype=np.int64)
     tot, pairs = _mismatch_kernel(o, lags, int(n), M, int(n_dirs), bool(partial))
     return tot / (2.0 * pairs)
 
@@ -126,9 +126,10 @@ def mismatch_numpy(obs: np.ndarray, lags: np.ndarray, n: int, n_dirs: int = 8) -
         raise ValueError("every candidate period l needs n * l <= N")
     out = np.empty(len(lags))
     npairs = n * (n - 1) // 2
-    M = circular_distance(np.arange(n_dirs)[:, None], np.arange(n_dirs)[None, :], n_dirs).astype(float)
+    M = np.asarray(circular_distance(np.arange(n_dirs)[:, None], np.arange(n_dirs)[None, :], n_dirs), dtype=float)
     for idx, l in enumerate(lags):
         rows = o[: n * l].reshape(n, l)
+        tot: float
         if npairs <= n_dirs * 2:
             tot = 0
             for i in range(n - 1):

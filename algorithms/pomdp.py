@@ -41,7 +41,8 @@ class POMDP:
     T: np.ndarray
     E: np.ndarray
     pi: np.ndarray
-    experienced: np.ndarray | None = None
+    #: (A, S) bool; None (the default) derives it from T: the rows that hold probability mass
+    experienced: np.ndarray = None  # type: ignore[assignment]
     R: np.ndarray | None = None
     action_labels: list[str] = field(default_factory=list)
     obs_labels: list[str] = field(default_factory=list)

@@ -8,6 +8,7 @@ validates what it returns against the declared outputs and writes the artifact.
 
 from __future__ import annotations
 
+import inspect
 import io
 import json
 from collections.abc import Callable, Mapping, Sequence
@@ -236,6 +237,7 @@ def stage(
             raise TypeError(f"stage {name!r}: names used both as input and param: {sorted(clash)}")
         for p in params:  # defaults must be valid: fail at import, not at run time
             p.validate(p.default, name)
+        _check_signature(name, func, set(ins), [p.name for p in params])
         sd = StageDef(name=name, kind=kind, func=func, inputs=ins, params=tuple(params), outputs=dict(outputs),
                       doc=(func.__doc__ or "").strip().split("\n")[0], example=example, module=func.__module__)
         if name in REGISTRY and REGISTRY[name].module != sd.module:
@@ -244,6 +246,29 @@ def stage(
         return sd
 
     return wrap
+
+
+def _check_signature(name: str, func: Callable[..., Any], inputs: set[str], params: list[str]) -> None:
+    """The function's arguments are exactly the declared inputs and params (checked when ``@stage`` runs).
+
+    A ``**kwargs`` argument may collect the rest: then every named argument must still be declared.
+    """
+    sig = inspect.signature(func)
+    named = {n for n, p in sig.parameters.items()
+             if p.kind not in (inspect.Parameter.VAR_KEYWORD, inspect.Parameter.VAR_POSITIONAL)}
+    var_kw = any(p.kind == inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values())
+    dupes = sorted({p for p in params if params.count(p) > 1})
+    if dupes:
+        raise TypeError(f"stage {name!r}: parameter {dupes[0]!r} is declared twice")
+    declared = inputs | set(params)
+    unknown = sorted(named - declared)
+    if unknown:
+        raise TypeError(f"stage {name!r}: function argument {unknown[0]!r} is neither a declared input nor a param "
+                        f"(declared: {', '.join(sorted(declared)) or 'none'})")
+    missing = sorted(declared - named)
+    if missing and not var_kw:
+        raise TypeError(f"stage {name!r}: declared {'input' if missing[0] in inputs else 'param'} {missing[0]!r} "
+                        f"is not an argument of {func.__name__}()")
 
 
 def get_stage(name: str) -> StageDef:

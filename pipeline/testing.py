@@ -9,6 +9,7 @@ the same key (a cache hit), and a seeded run gives identical bytes in a fresh st
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -69,7 +70,7 @@ def _publish_literal(store: ArtifactStore, slot: str, decl: Input, value: Any) -
     return Instance(node=f"example_{slot}", stage=sd, coords={}, params={}, inputs={}, key=key)
 
 
-def run_example(sd: StageDef, store_root: Path, registry: list[str], sys_path: list[str] = ()):
+def run_example(sd: StageDef, store_root: Path, registry: list[str], sys_path: Sequence[str] = ()):
     """Run ``sd`` on its example; returns (instance, artifact, run result)."""
     assert sd.example is not None, f"stage '{sd.name}' declares no example=; every stage must"
     inputs_values, params_given = sd.example()
@@ -99,7 +100,7 @@ def run_example(sd: StageDef, store_root: Path, registry: list[str], sys_path: l
     return inst, store.get(sd.name, inst.key), result
 
 
-def check_stage(sd: StageDef, tmp_path: Path, registry: list[str], sys_path: list[str] = ()) -> None:
+def check_stage(sd: StageDef, tmp_path: Path, registry: list[str], sys_path: Sequence[str] = ()) -> None:
     """Assert the stage contract for ``sd`` (raises AssertionError with a reason)."""
     # 1. defaults construct
     defaults = sd.validate_params({})
