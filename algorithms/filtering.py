@@ -32,6 +32,7 @@ import numba
 import numpy as np
 
 from statemerge.algorithms.pomdp import POMDP, episode_bounds
+from statemerge.algorithms.trace import Trace
 
 __all__ = ["Band", "FilterResult", "BeliefFilter", "RESETS", "to_band", "ring_band", "filter_beliefs",
            "filter_dense"]
@@ -332,18 +333,12 @@ def _inputs(T, E, obs, act, lengths):
     band = T if isinstance(T, Band) else to_band(T)
     E = np.asarray(E, dtype=float)
     obs = np.asarray(obs, dtype=np.int64)
-    N = obs.shape[0]
-    act = np.zeros(N, dtype=np.int64) if act is None else np.asarray(act, dtype=np.int64)
-    lengths = np.array([N] if lengths is None else lengths, dtype=np.int64)
-    if lengths.sum() != N:
-        raise ValueError(f"lengths sum to {lengths.sum()}, expected {N}")
-    bounds = episode_bounds(lengths)
-    inside = np.ones(N, dtype=bool)
-    inside[bounds[1:] - 1] = False
-    if N and (np.any(act[inside] < 0) or np.any(act[inside] >= band.n_actions)):
-        raise ValueError("act must be in 0..A-1 on every step except an episode's last")
-    if N and (obs.min() < -1 or obs.max() >= E.shape[1]):
+    if obs.size and (obs.min() < -1 or obs.max() >= E.shape[1]):
         raise ValueError(f"obs must be in -1..{E.shape[1] - 1} (-1: a percept the model never saw)")
+    # The one trace validator (act = -1 only on an episode's last step); -1 percepts are checked above.
+    tr = Trace(np.maximum(obs, 0), act, lengths, n_obs=E.shape[1], n_actions=band.n_actions)
+    act, lengths = tr.act, tr.lengths
+    bounds = episode_bounds(lengths)
     # A percept the model never saw (-1) reads an extra all-zero column of E.
     E = np.concatenate([E, np.zeros((E.shape[0], 1))], axis=1)
     obs = np.where(obs < 0, E.shape[1] - 1, obs)
