@@ -1,9 +1,11 @@
 """Baum-Welch (EM) for action-conditioned POMDPs (thesis 4.2), plus likelihood and Viterbi.
 
 Model: ``T[a, s, s2] = P(s2 | s, a)`` (A, K, K), emissions behind the :class:`Emission`
-interface (discrete ``E[s, o]`` now; a Gaussian family can implement the same four methods),
-``pi`` (K,).  Traces follow ``algorithms/pomdp.py``: flat ``obs`` (N,), ``act`` (N,) with -1
-only on an episode's final step, ``lengths`` (E,).  The transition t -> t+1 uses ``act[t]``.
+interface (:class:`DiscreteEmission` ``E[s, o]`` over symbols, :class:`GaussianEmission` with
+diagonal covariance over continuous readings), ``pi`` (K,).  Traces follow
+``algorithms/pomdp.py``: flat ``obs`` ((N,) int symbols, or (N, D) float readings for the
+Gaussian family), ``act`` (N,) with -1 only on an episode's final step, ``lengths`` (E,).
+The transition t -> t+1 uses ``act[t]``.
 
 Forward-backward is the scaled (Rabiner) form: ``alpha_hat[t] = P(s_t | o_<=t)``,
 ``c[t] = P(o_t | o_<t)``, ``log L = sum log c``.  The time recursions run in numba (they are
@@ -16,6 +18,7 @@ with ``W[t] = B[t] * beta_hat[t] / c[t]``, so that ``xi_sum[a] = T[a] * G[a]`` a
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -27,6 +30,8 @@ from statemerge.algorithms.pomdp import POMDP, episode_bounds
 __all__ = [
     "Emission",
     "DiscreteEmission",
+    "GaussianEmission",
+    "IterationCallback",
     "MissingActionError",
     "TraceData",
     "FBStats",
@@ -103,6 +108,213 @@ class DiscreteEmission:
         return DiscreteEmission(E / E.sum(axis=1, keepdims=True))
 
 
+@dataclass
+class GaussianEmission:
+    """Gaussian emissions with diagonal covariance; ``obs`` is (N, D) float (readings in their units).
+
+    means           (K, D) state means, in the units of the readings
+    var             (K, D) variances, in those units squared
+    fixed_variance  the M-step (and SGA) leave ``var`` as it is and learn only the means (thesis 4.4)
+    init            how :meth:`random` draws initial means for a restart: ``"random"`` (uniform in
+                    the readings' bounding box) or ``"kmeans"`` (scikit-learn's KMeans centres,
+                    seeded from the restart's generator; the remedy of thesis 4.4)
+    min_var         floor of a re-estimated variance (units squared): a state that collapses onto
+                    one reading would otherwise get an unbounded likelihood
+
+    Besides the :class:`Emission` methods it has ``log_likelihood`` and ``scaled_likelihood``: the
+    learners use the latter, so that readings far from every mean (tiny densities) do not underflow.
+    """
+
+    means: np.ndarray
+    var: np.ndarray
+    fixed_variance: bool = False
+    init: str = "random"
+    min_var: float = 1e-6
+
+    def __post_init__(self) -> None:
+        self.means = np.atleast_2d(np.asarray(self.means, dtype=float))
+        self.var = np.broadcast_to(np.asarray(self.var, dtype=float), self.means.shape).copy()
+        if self.init not in ("random", "kmeans"):
+            raise ValueError(f"GaussianEmission: init must be 'random' or 'kmeans', got {self.init!r}")
+        if not (np.all(np.isfinite(self.means)) and np.all(np.isfinite(self.var)) and np.all(self.var > 0)):
+            raise ValueError("GaussianEmission: means must be finite and variances finite and > 0")
+
+    @classmethod
+    def from_data(cls, obs: np.ndarray, k: int, *, variance: float | None = None, init: str = "random",
+                  min_var: float = 1e-6) -> GaussianEmission:
+        """The family for k states over readings ``obs`` (N, D): every mean at the readings' mean,
+        variance fixed at ``variance`` if given, else the readings' variance (learned)."""
+        x = _as_readings(obs)
+        var = np.full(x.shape[1], float(variance)) if variance is not None else _column_var(x, min_var)
+        return cls(np.tile(x.mean(axis=0), (k, 1)), np.tile(var, (k, 1)), fixed_variance=variance is not None,
+                   init=init, min_var=min_var)
+
+    @property
+    def n_states(self) -> int:
+        return int(self.means.shape[0])
+
+    @property
+    def n_dims(self) -> int:
+        return int(self.means.shape[1])
+
+    def _check_obs(self, obs: np.ndarray) -> np.ndarray:
+        x = _as_readings(obs)
+        if x.shape[1] != self.n_dims:
+            raise ValueError(f"GaussianEmission: obs must have {self.n_dims} columns, got {x.shape[1]}")
+        return x
+
+    def log_likelihood(self, obs: np.ndarray) -> np.ndarray:
+        """log p(o_t | s) (a density, nats), shape (N, K)."""
+        x = self._check_obs(obs)
+        out = np.empty((x.shape[0], self.n_states))
+        _gauss_logpdf(x, self.means, 1.0 / self.var, self._log_norm(), out)
+        return out
+
+    def likelihood(self, obs: np.ndarray) -> np.ndarray:
+        return np.exp(self.log_likelihood(obs))
+
+    def scaled_likelihood(self, obs: np.ndarray) -> tuple[np.ndarray, float]:
+        """(B, log_scale): ``B[t, s] = p(o_t | s) / exp(m_t)`` with m_t the row's largest log
+        density, and ``log_scale = sum_t m_t``; log L = forward log L of B + log_scale."""
+        x = self._check_obs(obs)
+        B = np.empty((x.shape[0], self.n_states))
+        scale = _gauss_scaled(x, self.means, 1.0 / self.var, self._log_norm(), B)
+        return B, float(scale)
+
+    def _log_norm(self) -> np.ndarray:
+        return -0.5 * (self.n_dims * math.log(2.0 * math.pi) + np.log(self.var).sum(axis=1))
+
+    def reestimate(self, gamma: np.ndarray, obs: np.ndarray) -> GaussianEmission:
+        x = self._check_obs(obs)
+        n = gamma.sum(axis=0)
+        have = n > 0
+        # A state with no posterior mass keeps its old parameters (it cannot affect the likelihood).
+        means = np.where(have[:, None], (gamma.T @ x) / np.where(have, n, 1.0)[:, None], self.means)
+        var = self.var
+        if not self.fixed_variance:
+            sq = np.zeros_like(means)
+            _weighted_sq_dev(x, gamma, means, sq)
+            var = np.where(have[:, None], np.maximum(sq / np.where(have, n, 1.0)[:, None], self.min_var), var)
+        return GaussianEmission(means, var, self.fixed_variance, self.init, self.min_var)
+
+    def ascend(self, gamma: np.ndarray, obs: np.ndarray, step: float) -> GaussianEmission:
+        """One steepest-ascent step of size ``step`` along d log L / d(means, var) (SGA, thesis 4.1);
+        variances are floored at ``min_var``."""
+        x = self._check_obs(obs)
+        n = gamma.sum(axis=0)[:, None]
+        g_mean = ((gamma.T @ x) - n * self.means) / self.var
+        means = self.means + step * g_mean
+        var = self.var
+        if not self.fixed_variance:
+            sq = np.zeros_like(self.means)
+            _weighted_sq_dev(x, gamma, self.means, sq)
+            g_var = 0.5 * (sq / self.var**2 - n / self.var)
+            var = np.maximum(self.var + step * g_var, self.min_var)
+        return GaussianEmission(means, var, self.fixed_variance, self.init, self.min_var)
+
+    def random(self, rng: np.random.Generator, k: int, obs: np.ndarray) -> GaussianEmission:
+        x = self._check_obs(obs)
+        if self.init == "kmeans":
+            from sklearn.cluster import KMeans
+            from threadpoolctl import threadpool_limits
+
+            seed = int(rng.integers(2**31 - 1))
+            # One thread: OpenMP threads only cost here (small fits, and idle spinning on a busy machine).
+            with threadpool_limits(1):
+                means = KMeans(n_clusters=k, n_init=10, random_state=seed).fit(x).cluster_centers_
+        else:
+            lo, hi = x.min(axis=0), x.max(axis=0)
+            means = lo + (hi - lo) * rng.random((k, x.shape[1]))
+        if self.fixed_variance:
+            var = self.var if k == self.n_states else np.tile(self.var.mean(axis=0), (k, 1))
+        else:
+            var = np.tile(_column_var(x, self.min_var), (k, 1))
+        return GaussianEmission(means, var, self.fixed_variance, self.init, self.min_var)
+
+
+def _as_readings(obs: np.ndarray) -> np.ndarray:
+    x = np.asarray(obs, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2:
+        raise ValueError(f"continuous obs must have shape (N, D), got {x.shape}")
+    return np.ascontiguousarray(x)
+
+
+def _column_var(x: np.ndarray, floor: float) -> np.ndarray:
+    return np.maximum(x.var(axis=0) if x.shape[0] > 1 else np.ones(x.shape[1]), floor)
+
+
+@numba.njit(cache=True, nogil=True)
+def _gauss_logpdf(x, means, inv_var, log_norm, out):  # pragma: no cover - numba
+    """out[t, k] = log_norm[k] - 0.5 * sum_d (x[t, d] - means[k, d])^2 * inv_var[k, d]."""
+    N, D = x.shape
+    K = means.shape[0]
+    for t in range(N):
+        for k in range(K):
+            acc = 0.0
+            for d in range(D):
+                z = x[t, d] - means[k, d]
+                acc += z * z * inv_var[k, d]
+            out[t, k] = log_norm[k] - 0.5 * acc
+
+
+@numba.njit(cache=True, nogil=True)
+def _gauss_scaled(x, means, inv_var, log_norm, out):  # pragma: no cover - numba
+    """out[t] = exp(logpdf[t] - max_k logpdf[t]); returns sum_t max_k logpdf[t]."""
+    N, D = x.shape
+    K = means.shape[0]
+    total = 0.0
+    for t in range(N):
+        m = -np.inf
+        for k in range(K):
+            acc = 0.0
+            for d in range(D):
+                z = x[t, d] - means[k, d]
+                acc += z * z * inv_var[k, d]
+            v = log_norm[k] - 0.5 * acc
+            out[t, k] = v
+            if v > m:
+                m = v
+        for k in range(K):
+            out[t, k] = math.exp(out[t, k] - m)
+        total += m
+    return total
+
+
+@numba.njit(cache=True, nogil=True)
+def _weighted_sq_dev(x, gamma, means, out):  # pragma: no cover - numba
+    """out[k, d] += sum_t gamma[t, k] * (x[t, d] - means[k, d])^2."""
+    N, D = x.shape
+    K = means.shape[0]
+    for t in range(N):
+        for k in range(K):
+            g = gamma[t, k]
+            if g != 0.0:
+                for d in range(D):
+                    z = x[t, d] - means[k, d]
+                    out[k, d] += g * z * z
+
+
+def _emission_matrix(em: Emission, obs: np.ndarray) -> tuple[np.ndarray, float]:
+    """(B, log_scale) for the forward pass: P(o_t | s) up to a per-step factor whose logs sum to
+    ``log_scale`` (0 for families without ``scaled_likelihood``, whose B is exact)."""
+    scaled = getattr(em, "scaled_likelihood", None)
+    if scaled is None:
+        return em.likelihood(obs), 0.0
+    B, log_scale = scaled(obs)
+    return B, float(log_scale)
+
+
+def _log_emission(em: Emission, obs: np.ndarray) -> np.ndarray:
+    """log P(o_t | s), shape (N, K)."""
+    log_lik = getattr(em, "log_likelihood", None)
+    if log_lik is not None:
+        return np.asarray(log_lik(obs))
+    with np.errstate(divide="ignore"):
+        return np.log(em.likelihood(obs))
+
+
 @numba.njit(cache=True, nogil=True)
 def _accumulate_rows(idx, vals, out):  # pragma: no cover - numba
     """out[idx[t], :] += vals[t, :]."""
@@ -127,7 +339,7 @@ class MissingActionError(ValueError):
 class TraceData:
     """A validated trace: episode starts/lengths and transition indices grouped by action."""
 
-    obs: np.ndarray
+    obs: np.ndarray  # (N,) int symbols, or (N, D) float readings (Gaussian family)
     act: np.ndarray  # (N,) int64
     starts: np.ndarray  # (E,) int64
     lengths: np.ndarray  # (E,) int64
@@ -143,11 +355,16 @@ def prepare(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None,
             n_actions: int | None = None) -> TraceData:
     """Validate a trace and group its transitions by action.
 
-    ``act=None`` means an HMM (one action everywhere).  An action of -1 is allowed only on an
-    episode's last step; a missing action inside an episode raises ValueError (the transition
-    model would be undefined there).
+    ``obs`` is (N,) symbols or (N, D) readings (every one finite).  ``act=None`` means an HMM
+    (one action everywhere).  An action of -1 is allowed only on an episode's last step; a missing
+    action inside an episode raises ValueError (the transition model would be undefined there).
     """
     obs = np.asarray(obs)
+    if obs.ndim not in (1, 2):
+        raise ValueError(f"obs must have shape (N,) or (N, D), got {obs.shape}")
+    if obs.dtype.kind == "f" and not np.all(np.isfinite(obs)):
+        t = int(np.flatnonzero(~np.isfinite(obs).reshape(obs.shape[0], -1).all(axis=1))[0])
+        raise ValueError(f"obs[{t}] is not finite ({obs[t]})")
     N = int(obs.shape[0])
     lengths = np.array([N] if lengths is None else lengths, dtype=np.int64)
     if lengths.sum() != N or np.any(lengths < 1):
@@ -279,8 +496,11 @@ class FBStats:
 
 
 def forward_backward(T: np.ndarray, pi: np.ndarray, B: np.ndarray, data: TraceData,
-                     need_G: bool = True) -> FBStats:
-    """One scaled forward-backward pass. ``B`` (N, K) is P(o_t | s) and is overwritten."""
+                     need_G: bool = True, log_scale: float = 0.0) -> FBStats:
+    """One scaled forward-backward pass. ``B`` (N, K) is P(o_t | s) and is overwritten.
+
+    ``log_scale``: B may be P(o_t | s) divided by per-step factors whose logs sum to this; it is
+    added to the log-likelihood (see :func:`_emission_matrix`)."""
     N, K = B.shape
     T = np.ascontiguousarray(T, dtype=float)
     alpha = np.empty((N, K))
@@ -294,7 +514,7 @@ def forward_backward(T: np.ndarray, pi: np.ndarray, B: np.ndarray, data: TraceDa
     _backward(T, B, data.act, data.starts, data.lengths, c, alpha, beta, G, need_G)
     beta *= alpha  # gamma, in place: saves an (N, K) buffer
     start = beta[data.starts].sum(axis=0)
-    return FBStats(loglik=float(ll), gamma=beta, G=G, start=start)
+    return FBStats(loglik=float(ll) + log_scale, gamma=beta, G=G, start=start)
 
 
 # --------------------------------------------------------------------------------------------
@@ -347,8 +567,8 @@ def _to_pomdp(T: np.ndarray, pi: np.ndarray, emission: Emission, exp: np.ndarray
 
 
 def _em_step(T, pi, emission, data, fit_transitions, fit_emissions, fit_pi):
-    B = emission.likelihood(data.obs)
-    st = forward_backward(T, pi, B, data, need_G=fit_transitions)
+    B, log_scale = _emission_matrix(emission, data.obs)
+    st = forward_backward(T, pi, B, data, need_G=fit_transitions, log_scale=log_scale)
     if not np.isfinite(st.loglik):
         raise FloatingPointError("the trace has probability 0 under the current parameters")
     if fit_transitions:
@@ -372,21 +592,30 @@ def default_emission(k: int, data: TraceData, init: POMDP | None, n_obs: int | N
     return DiscreteEmission(np.full((k, n_o), 1.0 / n_o))
 
 
+#: ``callback(restart, iteration, T, pi, emission, loglik)``: the parameters after ``iteration``
+#: updates of a restart and their log-likelihood (nats); iteration 0 is the initialisation.
+IterationCallback = Callable[[int, int, np.ndarray, np.ndarray, Emission, float], None]
+
+
 def baum_welch(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None, k: int, *,
                n_actions: int | None = None, n_obs: int | None = None, n_restarts: int = 1,
                tol: float = 1e-4, max_iter: int = 100, seed: int = 0,
                init: POMDP | None = None, emission: Emission | None = None,
                fit_transitions: bool = True, fit_emissions: bool = True, fit_pi: bool = True,
-               min_count: float = 1e-8) -> BWResult:
+               min_count: float = 1e-8, callback: IterationCallback | None = None) -> BWResult:
     """Fit an action-conditioned POMDP with k states by EM.
 
     obs, act, lengths  the trace (see module docstring); ``act=None`` fits an HMM
     n_restarts         random initialisations (seeded by ``seed``); the best final likelihood wins.
                        With ``init`` given, restart 0 starts from it and later ones are random.
     tol                stop when an iteration improves log L by less than ``tol`` nats
-    emission           the emission family / initial emission (default: discrete, random)
+    emission           the emission family / initial emission (default: discrete, random); e.g.
+                       ``GaussianEmission.from_data(obs, k)`` for (N, D) readings.  Restarts draw
+                       from it with ``emission.random``; with ``init`` or ``fit_emissions=False``
+                       it is used as given.
     fit_*              which parameter groups are re-estimated (Chapter 4 fixes the emissions)
     min_count          (a, s) rows whose expected count is <= this are returned empty/unexperienced
+    callback           called with every iterate (see :data:`IterationCallback`)
     """
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
@@ -412,20 +641,27 @@ def baum_welch(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | No
         hist: list[float] = []
         converged = False
         st = None
-        for _ in range(max_iter):
-            T, pi, em, st = _em_step(T, pi, em, data, fit_transitions, fit_emissions, fit_pi)
+        for it in range(max_iter):
+            T_new, pi_new, em_new, st = _em_step(T, pi, em, data, fit_transitions, fit_emissions, fit_pi)
+            if callback is not None:
+                callback(r, it, T, pi, em, st.loglik)
+            T, pi, em = T_new, pi_new, em_new
             hist.append(st.loglik)
             if len(hist) > 1 and hist[-1] - hist[-2] < tol:
                 converged = True
                 break
         # Likelihood of the final parameters (one more E-step), so the history ends at the
         # returned model.
-        st = forward_backward(T, pi, em.likelihood(data.obs), data, need_G=False)
+        B, log_scale = _emission_matrix(em, data.obs)
+        st = forward_backward(T, pi, B, data, need_G=False, log_scale=log_scale)
         hist.append(st.loglik)
+        if callback is not None:
+            callback(r, len(hist) - 1, T, pi, em, st.loglik)
         h = np.array(hist)
         histories.append(h)
         if best is None or h[-1] > best[0]:
             best = (h[-1], r, T, pi, em, st.gamma, converged)
+    assert best is not None  # at least one restart ran
     _, r, T, pi, em, gamma, converged = best
     exp = _experienced(T, gamma, data, min_count)
     return BWResult(model=_to_pomdp(T, pi, em, exp), emission=em, history=histories[r],
@@ -445,10 +681,10 @@ def log_likelihood(model: POMDP, obs: np.ndarray, act: np.ndarray | None,
     """log P(obs | model, actions) in nats; -inf if the trace is impossible under the model."""
     T, pi, em = _model_arrays(model, emission)
     data = prepare(obs, act, lengths, T.shape[0])
-    B = em.likelihood(data.obs)
+    B, log_scale = _emission_matrix(em, data.obs)
     alpha = np.empty_like(B)
     c = np.empty(B.shape[0])
-    return float(_forward(pi, T, B, data.act, data.starts, data.lengths, alpha, c))
+    return float(_forward(pi, T, B, data.act, data.starts, data.lengths, alpha, c)) + log_scale
 
 
 @numba.njit(cache=True, nogil=True)
@@ -502,7 +738,7 @@ def viterbi(model: POMDP, obs: np.ndarray, act: np.ndarray | None, lengths: np.n
     with np.errstate(divide="ignore"):
         logT = np.log(T)
         logpi = np.log(pi)
-        logB = np.log(em.likelihood(data.obs))
+    logB = np.ascontiguousarray(_log_emission(em, data.obs))
     out = np.empty(data.n_steps, dtype=np.int64)
     lp = _viterbi(logpi, logT, logB, data.act, data.starts, data.lengths, out)
     return (out, float(lp)) if return_logprob else out

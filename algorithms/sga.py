@@ -17,6 +17,8 @@ import numpy as np
 from statemerge.algorithms.baum_welch import (
     DiscreteEmission,
     Emission,
+    IterationCallback,
+    _emission_matrix,
     _experienced,
     _to_pomdp,
     default_emission,
@@ -44,6 +46,11 @@ def project_simplex(V: np.ndarray) -> np.ndarray:
     return np.maximum(X - theta[:, None], 0.0).reshape(shape)
 
 
+def _stochastic(P: np.ndarray, atol: float = 1e-9) -> bool:
+    """Every row (last axis) is finite, >= 0 and sums to 1."""
+    return bool(np.all(np.isfinite(P)) and np.all(P >= 0.0) and np.all(np.abs(P.sum(axis=-1) - 1.0) <= atol))
+
+
 @dataclass
 class SGAResult:
     """model: the POMDP; history: log L (nats) of the parameters after 0, 1, ... steps;
@@ -59,15 +66,19 @@ class SGAResult:
 def sga(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None, k: int, *,
         eta: float = 0.1, n_actions: int | None = None, n_obs: int | None = None,
         n_restarts: int = 1, tol: float = 1e-6, max_iter: int = 100, seed: int = 0,
-        init: POMDP | None = None, emission: DiscreteEmission | None = None,
+        init: POMDP | None = None, emission: Emission | None = None,
         fit_transitions: bool = True, fit_emissions: bool = True, fit_pi: bool = True,
-        average: bool = True, min_count: float = 1e-8) -> SGAResult:
+        average: bool = True, min_count: float = 1e-8, callback: IterationCallback | None = None) -> SGAResult:
     """Fit a POMDP with k states by projected gradient ascent; arguments as :func:`baum_welch`.
 
     eta      the learning rate of 4.1
     tol      stop when |change of log L| < tol nats
-    A step after which the trace has probability 0 (the projection zeroed a needed entry) is
-    undone and ends that restart.
+    emission discrete (steps projected onto the simplex) or any family with an ``ascend`` method
+             (:class:`~statemerge.algorithms.baum_welch.GaussianEmission`); any family if
+             ``fit_emissions=False``
+    A step after which the trace has probability 0 (the projection zeroed a needed entry), or after
+    which a row is no longer a distribution (a step so large that the projection lost it in
+    rounding), is undone and ends that restart.
     """
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
@@ -76,6 +87,9 @@ def sga(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None, k: 
     rng = np.random.default_rng(seed)
     if emission is None:
         emission = default_emission(k, data, init, n_obs)
+    if fit_emissions and not isinstance(emission, DiscreteEmission) and not hasattr(emission, "ascend"):
+        raise ValueError(f"sga: emission family {type(emission).__name__} has no gradient step ('ascend'); "
+                         "pass fit_emissions=False")
     n_tr = max(1, sum(idx.size for idx in data.by_action))
     n_steps = max(1, data.n_steps)
     n_ep = max(1, data.starts.size)
@@ -95,13 +109,16 @@ def sga(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None, k: 
         hist: list[float] = []
         prev = None
         for it in range(max_iter + 1):
-            st = forward_backward(T, pi, em.likelihood(data.obs), data, need_G=fit_transitions)
+            B, log_scale = _emission_matrix(em, data.obs)
+            st = forward_backward(T, pi, B, data, need_G=fit_transitions, log_scale=log_scale)
             if not np.isfinite(st.loglik) and prev is not None:
                 # The projection zeroed a probability the data needs (log L = -inf): undo that
                 # step and stop, rather than return a model that cannot explain its own trace.
                 T, pi, em, st = prev
                 break
             hist.append(st.loglik)
+            if callback is not None:
+                callback(r, it, T, pi, em, st.loglik)
             if it == max_iter or (len(hist) > 1 and abs(hist[-1] - hist[-2]) < tol):
                 break
             if not np.isfinite(st.loglik):
@@ -109,16 +126,25 @@ def sga(obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None, k: 
             prev = (T, pi, em, st)
             if fit_transitions:
                 T = project_simplex(T + eta * st.G / (n_tr if average else 1.0))
-            if fit_emissions:
+            if fit_emissions and isinstance(em, DiscreteEmission):
                 g = em.gradient(st.gamma, data.obs)
                 em = DiscreteEmission(project_simplex(em.E + eta * g / (n_steps if average else 1.0)))
+            elif fit_emissions:
+                em = em.ascend(st.gamma, data.obs, eta / (n_steps if average else 1.0))  # type: ignore[attr-defined]
             if fit_pi:
                 gp = np.divide(st.start, pi, out=np.zeros_like(pi), where=pi > 0)
                 pi = project_simplex(pi + eta * gp / (n_ep if average else 1.0))
+            if not (_stochastic(T) and _stochastic(pi)
+                    and (not isinstance(em, DiscreteEmission) or _stochastic(em.E))):
+                # A step so large (gradients near a zero probability) that the projection lost the
+                # simplex in rounding: undo it and stop, as for a step to an impossible model.
+                T, pi, em, st = prev
+                break
         h = np.array(hist)
         histories.append(h)
         if best is None or h[-1] > best[0]:
             best = (h[-1], r, T, pi, em, st.gamma)
+    assert best is not None  # at least one restart ran
     _, r, T, pi, em, gamma = best
     exp = _experienced(T, gamma, data, min_count)
     return SGAResult(model=_to_pomdp(T, pi, em, exp), emission=em, history=histories[r],

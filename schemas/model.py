@@ -3,7 +3,8 @@
 Columns:
   kind   string: "T" (transition), "E" (emission), "pi" (initial), "R" (state reward),
          "X" (experienced flag of an (a, s) row; p = 1.0 or 0.0),
-         "action" / "obs" (labels: i = index, label = text)
+         "action" / "obs" (labels: i = index, label = text),
+         "mean" / "var" (Gaussian emissions: i = state, j = column index, label = column name)
   a      int32, nullable: action index (T and X rows)
   i      int32: state index (T, E, pi, R, X) or label index
   j      int32, nullable: next state (T) or observation (E)

@@ -24,12 +24,13 @@ import polars as pl
 
 from statemerge.pipeline import InputError
 
-__all__ = ["TraceArrays", "trace_to_arrays", "obs_index", "action_index"]
+__all__ = ["TraceArrays", "trace_to_arrays", "trace_to_readings", "check_actions", "obs_index", "action_index"]
 
 
 @dataclass(frozen=True)
 class TraceArrays:
-    """obs (N,) int64, act (N,) int64 (-1 = none), lengths (E,) int64, labels, and row keys."""
+    """obs (N,) int64 (or (N, D) float64 readings, :func:`trace_to_readings`), act (N,) int64 (-1 = none),
+    lengths (E,) int64, labels, and row keys."""
 
     obs: np.ndarray
     act: np.ndarray
@@ -69,16 +70,67 @@ def trace_to_arrays(trace: pl.DataFrame) -> TraceArrays:
                          f"step {df['step'][first]}); discrete learners need an observation symbol per step")
     obs_raw = df["obs"].to_numpy()
     obs_values, obs = np.unique(obs_raw, return_inverse=True)
+    act, labels, lengths = _actions_and_lengths(df)
+    return TraceArrays(obs=obs.astype(np.int64), act=act, lengths=lengths,
+                       obs_labels=tuple(str(v) for v in obs_values), action_labels=tuple(labels),
+                       episode=df["episode"].to_numpy(), step=df["step"].to_numpy())
+
+
+def _actions_and_lengths(df: pl.DataFrame) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """(act (N,) int64 with -1 = none, sorted action labels, episode lengths) of a sorted trace."""
     labels = sorted(df["action"].drop_nulls().unique().to_list())
     index = {lab: i for i, lab in enumerate(labels)}
     act = np.array([-1 if a is None else index[a] for a in df["action"].to_list()], dtype=np.int64)
     episode = df["episode"].to_numpy()
     change = np.flatnonzero(np.diff(episode) != 0) + 1
     bounds = np.concatenate([[0], change, [episode.size]])
-    lengths = np.diff(bounds).astype(np.int64)
-    return TraceArrays(obs=obs.astype(np.int64), act=act, lengths=lengths,
-                       obs_labels=tuple(str(v) for v in obs_values), action_labels=tuple(labels),
-                       episode=episode, step=df["step"].to_numpy())
+    return act, labels, np.diff(bounds).astype(np.int64)
+
+
+def trace_to_readings(trace: pl.DataFrame, columns: list[str] | tuple[str, ...]) -> TraceArrays:
+    """A TRACE's continuous observations as :class:`TraceArrays` with ``obs`` (N, D) float64.
+
+    ``columns`` name float columns of the trace (its extra columns, or ``reward``), in the order of
+    ``obs``'s columns; ``obs_labels`` = the column names.  Rows, actions and episodes as
+    :func:`trace_to_arrays`.  A missing column or a null / non-finite value is an InputError.
+    """
+    if not isinstance(trace, pl.DataFrame):
+        trace = pl.from_arrow(trace)
+    if not columns:
+        raise InputError("trace: no observation columns were named (expected at least one float column)")
+    for col in ("episode", "step", "action", *columns):
+        if col not in trace.columns:
+            have = [c for c in trace.columns if c not in ("episode", "step", "t_ns", "action", "obs")]
+            raise InputError(f"trace: missing column '{col}' (float columns present: {have})")
+    if trace.height == 0:
+        raise InputError("trace: the table has no rows")
+    df = trace.select(
+        pl.col("episode").cast(pl.Int64),
+        pl.col("step").cast(pl.Int64),
+        pl.col("action").cast(pl.String),
+        *[pl.col(c).cast(pl.Float64) for c in columns],
+    ).sort(["episode", "step"], maintain_order=True)
+    x = np.column_stack([df[c].to_numpy().astype(np.float64) for c in columns]) if df.height else np.empty((0, 0))
+    bad = ~np.isfinite(x).all(axis=1)
+    if bad.any():
+        r = int(np.flatnonzero(bad)[0])
+        col = columns[int(np.flatnonzero(~np.isfinite(x[r]))[0])]
+        raise InputError(f"trace: column '{col}' is null or not finite at row {r} (episode {df['episode'][r]}, "
+                         f"step {df['step'][r]}); continuous learners need a reading per step")
+    act, labels, lengths = _actions_and_lengths(df)
+    return TraceArrays(obs=np.ascontiguousarray(x), act=act, lengths=lengths, obs_labels=tuple(columns),
+                       action_labels=tuple(labels), episode=df["episode"].to_numpy(), step=df["step"].to_numpy())
+
+
+def check_actions(ta: TraceArrays) -> None:
+    """InputError (one line) unless every step but an episode's last has an action."""
+    inside = np.ones(ta.act.shape[0], dtype=bool)
+    inside[np.cumsum(ta.lengths) - 1] = False
+    bad = np.flatnonzero(inside & (ta.act < 0))
+    if bad.size:
+        t = int(bad[0])
+        raise InputError(f"trace: no action at episode {ta.episode[t]}, step {ta.step[t]} (only an episode's last "
+                         "step may lack one)")
 
 
 def obs_index(obs_labels, symbol) -> int:

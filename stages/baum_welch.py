@@ -3,6 +3,12 @@
 Input: a TRACE table. Outputs: the learned model (MODEL, via ``algorithms.pomdp.to_table``; its
 observation/action labels follow ``stages/_trace_arrays.py``), the log-likelihood history of
 every restart (LEARNING_HISTORY), and the Viterbi state of every step (STATE_LABELS).
+
+``emission = "gaussian"`` learns diagonal Gaussian emissions over the trace's float ``columns``
+instead of the discrete ``obs`` symbols (thesis 4.4): variances fixed at ``fixed_variance`` when it
+is > 0, initial means drawn in the readings' bounding box or by k-means (``init``). The model table
+then has no "E" rows (O = 0) but "mean" and "var" rows (i = state, j = column index, p = value,
+label = column name).
 """
 
 from __future__ import annotations
@@ -10,12 +16,19 @@ from __future__ import annotations
 import polars as pl
 import pyarrow as pa
 
-from statemerge.algorithms.baum_welch import MissingActionError, baum_welch, prepare, viterbi
+from statemerge.algorithms.baum_welch import (
+    DiscreteEmission,
+    GaussianEmission,
+    MissingActionError,
+    baum_welch,
+    prepare,
+    viterbi,
+)
 from statemerge.algorithms.pomdp import to_table
-from statemerge.pipeline import Input, InputError, Param, Table, TableSchema, stage
+from statemerge.pipeline import Input, InputError, Param, ParamError, Table, TableSchema, stage
 from statemerge.schemas.model import MODEL, STATE_LABELS
 from statemerge.schemas.trace import TRACE
-from statemerge.stages._trace_arrays import trace_to_arrays
+from statemerge.stages._trace_arrays import check_actions, trace_to_arrays, trace_to_readings
 
 #: Per-iteration log-likelihood of an iterative learner (BW, SGA).
 LEARNING_HISTORY = TableSchema(
@@ -84,22 +97,69 @@ def fitted_outputs(ta, res) -> dict:
     """The outputs of a likelihood learner (BW, SGA): the labelled model, its history, Viterbi labels."""
     model = res.model
     model.action_labels = list(ta.action_labels)
-    model.obs_labels = list(ta.obs_labels)
-    states = viterbi(model, ta.obs, ta.act, ta.lengths)
-    return {"model": to_table(model), "history": history_frame(res.histories, res.best),
-            "labels": labels_frame(ta, states)}
+    if isinstance(res.emission, DiscreteEmission):
+        model.obs_labels = list(ta.obs_labels)
+        states = viterbi(model, ta.obs, ta.act, ta.lengths)
+        table = to_table(model)
+    else:
+        states = viterbi(model, ta.obs, ta.act, ta.lengths, emission=res.emission)
+        table = _with_gaussian_rows(to_table(model), res.emission, ta.obs_labels)
+    return {"model": table, "history": history_frame(res.histories, res.best), "labels": labels_frame(ta, states)}
+
+
+def _with_gaussian_rows(table: pa.Table, em: GaussianEmission, columns) -> pa.Table:
+    """MODEL rows "mean" and "var" (i = state, j = column index, label = column name) appended."""
+    rows: dict[str, list] = {"kind": [], "a": [], "i": [], "j": [], "p": [], "label": []}
+    for kind, arr in (("mean", em.means), ("var", em.var)):
+        for i in range(arr.shape[0]):
+            for j, col in enumerate(columns):
+                for c, v in zip(rows, (kind, None, i, j, float(arr[i, j]), str(col))):
+                    rows[c].append(v)
+    return pa.concat_tables([table, pa.table(rows, schema=table.schema)])
+
+
+def _check_emission_params(emission: str, columns: list, fixed_variance: float, init: str) -> None:
+    if emission == "gaussian":
+        if not columns or not all(isinstance(c, str) and c for c in columns) or len(set(columns)) != len(columns):
+            raise ParamError("stage 'baum_welch': parameter 'columns' must name the trace's float columns for "
+                             f"emission = 'gaussian' (a non-empty list of distinct names), got {columns!r}")
+        return
+    for name, value, default in (("columns", columns, []), ("fixed_variance", fixed_variance, 0.0),
+                                 ("init", init, "random")):
+        if value != default:
+            raise ParamError(f"stage 'baum_welch': parameter '{name}' applies to emission = 'gaussian' only, got "
+                             f"{value!r} with emission = {emission!r}")
 
 @stage(
     name="baum_welch",
     kind="learner",
     inputs={"trace": Input(TRACE)},
-    params=COMMON_PARAMS,
+    params=[*COMMON_PARAMS,
+            Param("emission", str, default="discrete", choices=("discrete", "gaussian"),
+                  doc="emission family: categorical over the obs symbols, or diagonal Gaussian over columns"),
+            Param("columns", list, default=[], doc="gaussian: the trace's float columns (e.g. [\"ir1\", \"ir2\"])"),
+            Param("fixed_variance", float, default=0.0, ge=0.0,
+                  doc="gaussian: > 0 fixes every variance at this value (units squared); 0 learns them"),
+            Param("init", str, default="random", choices=("random", "kmeans"),
+                  doc="gaussian: initial means uniform in the readings' bounding box, or k-means centres"),
+            ],
     outputs={"model": Table(MODEL), "history": Table(LEARNING_HISTORY), "labels": Table(STATE_LABELS)},
     example=lambda: ({"trace": example_trace()}, {"k": 2, "n_restarts": 2, "max_iter": 10}),
 )
 def baum_welch_stage(trace: pl.DataFrame, *, k: int, n_restarts: int, tol: float, max_iter: int,
-                     seed: int) -> dict:
+                     seed: int, emission: str = "discrete", columns: list | None = None, fixed_variance: float = 0.0,
+                     init: str = "random") -> dict:
     """Baum-Welch (EM) for an action-conditioned POMDP with k states, n seeded random restarts."""
+    columns = list(columns or [])
+    _check_emission_params(emission, columns, fixed_variance, init)
+    if emission == "gaussian":
+        ta = trace_to_readings(trace, columns)
+        check_actions(ta)
+        family = GaussianEmission.from_data(ta.obs, k, variance=fixed_variance if fixed_variance > 0 else None,
+                                            init=init)
+        res = baum_welch(ta.obs, ta.act, ta.lengths, k, n_actions=max(1, len(ta.action_labels)), emission=family,
+                         n_restarts=n_restarts, tol=tol, max_iter=max_iter, seed=seed)
+        return fitted_outputs(ta, res)
     ta = trace_to_arrays(trace)
     check_trace(ta)
     res = baum_welch(ta.obs, ta.act, ta.lengths, k, n_actions=max(1, len(ta.action_labels)), n_obs=len(ta.obs_labels),

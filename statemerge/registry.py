@@ -20,4 +20,9 @@ STAGES = [
     "statemerge.stages.perimeter_report",
     "statemerge.stages.smtc", "statemerge.stages.bfmm", "statemerge.stages.estimate", "statemerge.stages.oracle",
     "statemerge.stages.baum_welch", "statemerge.stages.sga",
+    "statemerge.stages.chapter4_two_state",
+    "statemerge.stages.chapter4_gaussian_world",
+    "statemerge.stages.chapter4_bw_sga",
+    "statemerge.stages.chapter4_gaussian_bw",
+    "statemerge.stages.chapter4_report",
 ]
