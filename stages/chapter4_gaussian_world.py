@@ -4,7 +4,8 @@ Per step the log holds ``/sensors`` (JSON ``{"x1", "x2"}``: Gaussian readings wi
 and (5, 10) in s2), ``/reward`` (0 in s1, 1 in s2) and ``/action`` (uniformly random a1/a2; a1 keeps the
 state, a2 switches it, each succeeding with probability ``success``). Read back by ``ingest`` with
 ``mapping = "@sources.chapter4_gaussian"`` into a trace with float columns ``x1``, ``x2`` and the
-``reward`` column. The true states go only to the ``truth`` table.
+``reward`` column. The true states go only to the ``truth`` table, with the world's ``success`` and
+``variance`` as constant columns.
 """
 
 from __future__ import annotations
@@ -41,5 +42,6 @@ def chapter4_gaussian_world(*, steps: int, success: float, variance: float, seed
                               metadata={"simulator": "chapter4_gaussian_world", "seed": str(seed),
                                         "steps": str(steps), "success": repr(success), "variance": repr(variance)})
     truth = pl.DataFrame({"episode": np.zeros(steps, dtype=np.int32), "step": np.arange(steps, dtype=np.int32),
-                          "t_ns": t_ns, "state": tr.states.astype(np.int32)})
+                          "t_ns": t_ns, "state": tr.states.astype(np.int32),
+                          "success": np.full(steps, float(success)), "variance": np.full(steps, float(variance))})
     return {"log": log, "truth": truth}

@@ -2,7 +2,7 @@
 
 Gathers every run of ``chapter4_bw_sga`` (the HMM over SGA learning rates; the POMDP at two noise
 levels) and of ``chapter4_gaussian_bw``, with the traces and the true states of their sources. The
-true models come from the sweep coordinates (the parameters the sources were run with). It computes:
+true models are rebuilt from the parameters each source wrote into its truth table. It computes:
 
 * **BW against SGA** (HMM): per learning rate, on how many seeds BW's log-likelihood is higher than
   SGA's from the same data and initialisation -- after the number of iterations BW needs to converge
@@ -289,17 +289,29 @@ def _discrete_case(trace: pl.DataFrame, truth: pl.DataFrame | None, model: POMDP
     return out
 
 
+def _truth_param(truths: dict[tuple, Item], k: tuple, slot: str, name: str) -> float:
+    """A true-model parameter the source wrote as a constant column of its truth table."""
+    it = truths.get(k)
+    if it is None:
+        raise InputError(f"{slot}: no truth table for {dict(k)}")
+    df = it.value
+    if name not in df.columns or df.height == 0 or df[name].null_count() or df[name].n_unique() != 1:
+        raise InputError(f"{slot}: expected a constant column '{name}' (the true model's parameter) in the truth "
+                         f"table of {dict(k)}, got columns {df.columns}")
+    return float(df[name][0])
+
+
 def _compare_part(compare: list[Item], traces: dict[tuple, Item], truths: dict[tuple, Item],
                   rows: _Rows) -> dict[str, Any]:
     per_eta: dict[float, list[dict[str, Any]]] = {}
     for it in compare:
-        setting = it.coords.get("hmm", {})
-        m = two_state_model("hmm", float(setting.get("trans_noise", 0.01)), float(setting.get("obs_noise", 0.01)))
         k = _key(it.coords, drop=("eta",))
+        m = two_state_model("hmm", _truth_param(truths, k, "compare_truth", "trans_noise"),
+                            _truth_param(truths, k, "compare_truth", "obs_noise"))
         tr = traces.get(k)
         if tr is None:
             raise InputError(f"compare_trace: no trace for {dict(k)}")
-        case = _discrete_case(tr.value, truths[k].value if k in truths else None, m)
+        case = _discrete_case(tr.value, truths[k].value, m)
         runs = _runs(it.value)
         bw, sg = runs["bw"], runs["sga"]
         m_bw = _converged_at(bw.ll)
@@ -345,13 +357,13 @@ def _policy_part(policy: list[Item], traces: dict[tuple, Item], truths: dict[tup
     groups: dict[str, dict[str, Any]] = {}
     for it in policy:
         setting = it.coords.get("pomdp", {})
-        tn, on = float(setting.get("trans_noise", 0.01)), float(setting.get("obs_noise", 0.01))
+        k = _key(it.coords)
+        tn, on = (_truth_param(truths, k, "policy_truth", c) for c in ("trans_noise", "obs_noise"))
         name = str(_name(setting)) if setting else f"obs {on:g}"
         m = two_state_model("pomdp", tn, on)
-        k = _key(it.coords)
         if k not in traces:
             raise InputError(f"policy_trace: no trace for {dict(k)}")
-        case = _discrete_case(traces[k].value, truths[k].value if k in truths else None, m)
+        case = _discrete_case(traces[k].value, truths[k].value, m)
         runs = _runs(it.value)
         seed = int(it.coords.get("seed", 0))
         g = groups.setdefault(name, {"obs_noise": on, "trans_noise": tn, "runs": []})
@@ -411,7 +423,9 @@ def _gauss_part(gauss: list[Item], traces: dict[tuple, Item], truths: dict[tuple
         name = str(_name(setting)) if setting else "gaussian"
         init = str(it.coords.get("init", "random"))
         seed = int(it.coords.get("seed", 0))
-        w = gaussian_world(float(setting.get("success", 0.9)), float(setting.get("variance", 1.0)))
+        k = _key(it.coords, drop=("init",))
+        w = gaussian_world(_truth_param(truths, k, "gauss_truth", "success"),
+                           _truth_param(truths, k, "gauss_truth", "variance"))
         run = _runs(it.value)["bw"]
         if run.means is None:
             raise InputError("gauss: the runs have no Gaussian means")
@@ -419,7 +433,6 @@ def _gauss_part(gauss: list[Item], traces: dict[tuple, Item], truths: dict[tuple
         if unknown:
             raise InputError(f"gauss: columns {unknown} have no true means (known: {sorted(TRUE_MEANS)})")
         true_means = np.array([TRUE_MEANS[c] for c in run.columns]).T  # (K, D)
-        k = _key(it.coords, drop=("init",))
         if k not in traces:
             raise InputError(f"gauss_trace: no trace for {dict(k)}")
         ta = trace_to_readings(traces[k].value, run.columns)
@@ -427,9 +440,7 @@ def _gauss_part(gauss: list[Item], traces: dict[tuple, Item], truths: dict[tuple
         var_true = np.full_like(true_means, w.variance)
         true_model = POMDP(T=w.T, E=np.zeros((2, 0)), pi=w.pi)
         ll_true = log_likelihood(true_model, ta.obs, act, ta.lengths, emission=GaussianEmission(true_means, var_true))
-        counted = None
-        if k in truths and truths[k].value.height:
-            counted = _counted(_states(truths[k].value, ta), act, ta.lengths, 2, 2)
+        counted = _counted(_states(truths[k].value, ta), act, ta.lengths, 2, 2)
         perm = _align(run.means[run.last], true_means)
         order = [run.action_labels.index(a) for a in w.action_labels]
         T = run.T[:, order][:, :, perm][:, :, :, perm]
@@ -846,8 +857,10 @@ def _gaussian_verdict(gs: dict[str, Any]) -> dict[str, Any] | None:
     reaches = gap >= -0.5
     far = err >= 0.05
     sampling = math.isfinite(cnt) and math.isfinite(diff) and diff <= 0.5 * max(cnt, 1e-12)
+    where = "above" if gap >= 0 else "below"
     parts = [f"over {small['n']} seeds at {small['steps']} cases the learned log-likelihood ends "
-             f"{_f(gap, 2)} nats (median) from the true model's ({small['reaches_true']:.0%} of runs at or above it), "
+             f"{_f(abs(gap), 2)} nats (median) {where} the true model's ({small['reaches_true']:.0%} of runs at or "
+             "above it), "
              f"while the largest transition error stays at {_f(err, 3)} (median)."]
     if reaches and far:
         parts.append("So the observation is reproduced.")
@@ -885,11 +898,12 @@ def _example() -> tuple[dict[str, Any], dict[str, Any]]:
             sch.update({"x1": pl.Float64, "x2": pl.Float64})
         return pl.DataFrame(d, schema=sch)
 
-    def truth(states: np.ndarray) -> pl.DataFrame:
+    def truth(states: np.ndarray, **params: float) -> pl.DataFrame:
         n = len(states)
         return pl.DataFrame({"episode": [0] * n, "step": list(range(n)), "t_ns": [i * 10**9 for i in range(n)],
-                             "state": states.tolist()},
-                            schema={"episode": pl.Int32, "step": pl.Int32, "t_ns": pl.Int64, "state": pl.Int32})
+                             "state": states.tolist(), **{c: [v] * n for c, v in params.items()}},
+                            schema={"episode": pl.Int32, "step": pl.Int32, "t_ns": pl.Int64, "state": pl.Int32,
+                                    **{c: pl.Float64 for c in params}})
 
     def conv(learners: Sequence[str], A: int, gaussian: bool = False) -> pl.DataFrame:
         rows: dict[str, list] = {c: [] for c in ("learner", "iteration", "kind", "a", "i", "j", "value", "label")}
@@ -929,18 +943,19 @@ def _example() -> tuple[dict[str, Any], dict[str, Any]]:
     for seed in range(2):
         h = sample_two_state(two_state_model("hmm"), steps=12, seed=seed)
         ins["compare_trace"].append(Item({"hmm": hmm, "seed": seed}, trace(obs=h.obs, act=h.act, labels=("a1",))))
-        ins["compare_truth"].append(Item({"hmm": hmm, "seed": seed}, truth(h.states)))
+        ins["compare_truth"].append(Item({"hmm": hmm, "seed": seed}, truth(h.states, trans_noise=0.01, obs_noise=0.01)))
         for eta in (0.01, 0.03):
             ins["compare"].append(Item({"hmm": hmm, "eta": eta, "seed": seed}, conv(("bw", "sga"), 1)))
         p = sample_two_state(two_state_model("pomdp", 0.01, 0.2), steps=12, seed=seed)
         ins["policy_trace"].append(Item({"pomdp": pomdp, "seed": seed},
                                         trace(obs=p.obs, act=p.act, labels=("a1", "a2"))))
-        ins["policy_truth"].append(Item({"pomdp": pomdp, "seed": seed}, truth(p.states)))
+        ins["policy_truth"].append(Item({"pomdp": pomdp, "seed": seed},
+                                        truth(p.states, trans_noise=0.01, obs_noise=0.2)))
         ins["policy"].append(Item({"pomdp": pomdp, "seed": seed}, conv(("bw", "sga"), 2)))
         g = sample_gaussian(gaussian_world(), steps=12, seed=seed)
         ins["gauss_trace"].append(Item({"gauss": gauss, "seed": seed},
                                        trace(readings=g.readings, reward=g.reward, act=g.act, labels=("a1", "a2"))))
-        ins["gauss_truth"].append(Item({"gauss": gauss, "seed": seed}, truth(g.states)))
+        ins["gauss_truth"].append(Item({"gauss": gauss, "seed": seed}, truth(g.states, success=0.9, variance=1.0)))
         for init in ("random", "kmeans"):
             ins["gauss"].append(Item({"gauss": gauss, "init": init, "seed": seed}, conv(("bw",), 2, gaussian=True)))
     return ins, {}
@@ -952,22 +967,22 @@ def _example() -> tuple[dict[str, Any], dict[str, Any]]:
     inputs={
         "compare": Input(CONVERGENCE, many=True, doc="chapter4_bw_sga runs on the HMM (axes: eta, seed)"),
         "compare_trace": Input(TRACE, many=True, doc="their traces"),
-        "compare_truth": Input(TRUTH, many=True, optional=True, doc="their true states"),
+        "compare_truth": Input(TRUTH, many=True, doc="their true states and true-model parameters"),
         "policy": Input(CONVERGENCE, many=True, doc="chapter4_bw_sga runs on the POMDP (axes: pomdp, seed)"),
         "policy_trace": Input(TRACE, many=True, doc="their traces"),
-        "policy_truth": Input(TRUTH, many=True, optional=True, doc="their true states"),
+        "policy_truth": Input(TRUTH, many=True, doc="their true states and true-model parameters"),
         "gauss": Input(CONVERGENCE, many=True, doc="chapter4_gaussian_bw runs (axes: gauss, init, seed)"),
         "gauss_trace": Input(TRACE, many=True, doc="their traces"),
-        "gauss_truth": Input(TRUTH, many=True, optional=True, doc="their true states"),
+        "gauss_truth": Input(TRUTH, many=True, doc="their true states and true-model parameters"),
     },
     outputs={"report": Text(suffix=".md"), "runs": Table(RUNS), "summary": Json(), "fig4_1": Figure(),
              "fig4_2": Figure(), "fig4_3": Figure(), "fig4_4": Figure(), "fig_policy": Figure(),
              "fig_errors": Figure()},
     example=_example,
 )
-def chapter4_report(compare: list[Item], compare_trace: list[Item], policy: list[Item], policy_trace: list[Item],
-                    gauss: list[Item], gauss_trace: list[Item], compare_truth: list[Item] | None = None,
-                    policy_truth: list[Item] | None = None, gauss_truth: list[Item] | None = None) -> dict:
+def chapter4_report(compare: list[Item], compare_trace: list[Item], compare_truth: list[Item], policy: list[Item],
+                    policy_trace: list[Item], policy_truth: list[Item], gauss: list[Item], gauss_trace: list[Item],
+                    gauss_truth: list[Item]) -> dict:
     """Thesis Chapter 4 report: BW vs SGA, policy recovery, Gaussian BW against the truth; Figs. 4.1-4.4."""
     rows = _Rows()
     cmp = _compare_part(compare, _by_key(compare_trace), _by_key(compare_truth), rows)

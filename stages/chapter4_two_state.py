@@ -3,7 +3,8 @@
 Logical sampling (datasets/chapter4.py) with uniformly random actions; the log uses the shared
 discrete-trace conventions (``/percept`` symbol 1 or 2, ``/action`` "a1"/"a2", a null action on the last
 step) and is read back by ``ingest`` with ``mapping = "@sources.chapter4_discrete"``. The true state of
-every step goes only to the separate ``truth`` table (schema TRUTH, 0-based index).
+every step goes only to the separate ``truth`` table (schema TRUTH, 0-based index), with the true model's
+``trans_noise`` and ``obs_noise`` as constant columns (what evaluators rebuild the true model from).
 """
 
 from __future__ import annotations
@@ -47,5 +48,7 @@ def chapter4_two_state(*, world: str, steps: int, trans_noise: float, obs_noise:
                                         "steps": str(steps), "trans_noise": repr(trans_noise),
                                         "obs_noise": repr(obs_noise)})
     truth = pl.DataFrame({"episode": np.zeros(steps, dtype=np.int32), "step": np.arange(steps, dtype=np.int32),
-                          "t_ns": t_ns, "state": tr.states.astype(np.int32)})
+                          "t_ns": t_ns, "state": tr.states.astype(np.int32),
+                          "trans_noise": np.full(steps, float(trans_noise)),
+                          "obs_noise": np.full(steps, float(obs_noise))})
     return {"log": log, "truth": truth}

@@ -182,3 +182,16 @@ def test_report_on_a_small_real_run(tmp_path):
     assert g["n"] == 2 and g["counted_err"]["n"] == 2
     assert "## Departures from the thesis" in res["report"] and "Baum-Welch" in res["report"]
     assert summary["gaussian_point"]["verdict"]
+
+
+def test_report_rebuilds_the_true_model_from_the_truth_table(tmp_path):
+    """The true model comes from the source's truth table, not from sweep labels; a table without it is refused."""
+    from statemerge.stages.chapter4_report import _example
+
+    ins, _ = _example()
+    ins["policy_truth"] = [Item(it.coords, it.value.drop("obs_noise")) for it in ins["policy_truth"]]
+    with pytest.raises(InputError, match="constant column 'obs_noise'"):
+        chapter4_report.func(**ins)
+    out = chapter4_two_state.func(world="pomdp", steps=30, trans_noise=0.05, obs_noise=0.3, seed=0, period_ms=1000)
+    truth = pl.DataFrame(out["truth"])
+    assert truth["trans_noise"].unique().to_list() == [0.05] and truth["obs_noise"].unique().to_list() == [0.3]
