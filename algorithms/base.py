@@ -69,7 +69,8 @@ class Learner(Estimator):
         tr = as_trace(trace, act, lengths)
         self._check_data(tr)
         self._fit(tr)
-        self.model_.obs_labels = list(tr.obs_labels) if tr.obs_labels else self.model_.obs_labels
+        if tr.obs_labels and len(tr.obs_labels) == self.model_.n_obs:  # continuous traces: labels name columns
+            self.model_.obs_labels = list(tr.obs_labels)
         self.model_.action_labels = list(tr.action_labels) if tr.action_labels else self.model_.action_labels
         return self
 

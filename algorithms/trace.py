@@ -33,11 +33,17 @@ __all__ = ["Trace", "TraceError", "as_trace"]
 
 
 class TraceError(ValueError):
-    """A trace that breaks the rules of :class:`Trace`; ``index`` is the offending step (or None)."""
+    """A trace that breaks the rules of :class:`Trace`; ``index`` is the offending step (or None).
 
-    def __init__(self, message: str, index: int | None = None) -> None:
+    ``problem`` / ``rule`` (when given) say what is wrong at that step and which rule it breaks, so that a
+    caller holding its own row keys can word the error as "<problem> at <its position> (<rule>)".
+    """
+
+    def __init__(self, message: str, index: int | None = None, problem: str = "", rule: str = "") -> None:
         super().__init__(message)
         self.index = index
+        self.problem = problem
+        self.rule = rule
 
 
 @dataclass(frozen=True, eq=False, init=False, repr=False)
@@ -156,12 +162,20 @@ def _validate(obs: Any, act: Any, lengths: Any, n_obs: int | None, n_actions: in
         if o.max() >= no:
             t = int(np.argmax(o))
             raise TraceError(f"trace: obs[{t}] = {int(o[t])} >= n_obs = {no}", t)
+        if n_obs_labels and o.max() >= n_obs_labels:
+            t = int(np.argmax(o))
+            raise TraceError(f"trace: obs[{t}] = {int(o[t])} has no label ({n_obs_labels} obs_labels name symbols "
+                             f"0..{n_obs_labels - 1})", t)
     else:
         no = int(o.shape[1]) if n_obs is None else int(n_obs)
     na = max(int(a.max()) + 1, n_action_labels, 1) if n_actions is None else int(n_actions)
     if a.min() < -1 or a.max() >= na:
         t = int(np.flatnonzero((a < -1) | (a >= na))[0])
         raise TraceError(f"trace: act[{t}] = {int(a[t])}; actions must lie in -1..{na - 1}", t)
+    if n_action_labels and a.max() >= n_action_labels:
+        t = int(np.argmax(a))
+        raise TraceError(f"trace: act[{t}] = {int(a[t])} has no label ({n_action_labels} action_labels name actions "
+                         f"0..{n_action_labels - 1})", t)
     inside = np.ones(N, dtype=bool)
     inside[np.cumsum(ln) - 1] = False
     missing = inside & (a < 0)
@@ -170,7 +184,7 @@ def _validate(obs: Any, act: Any, lengths: Any, n_obs: int | None, n_actions: in
         e = int(np.searchsorted(np.cumsum(ln), t, side="right"))
         step = t - (int(np.cumsum(ln)[e - 1]) if e else 0)
         raise TraceError(f"trace: no action at step {step} of episode {e} (act[{t}] = -1); only an episode's "
-                         "last step may lack one", t)
+                         "last step may lack one", t, "no action", "only an episode's last step may lack one")
     return o, a, ln, no, na
 
 

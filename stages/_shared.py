@@ -36,10 +36,11 @@ from statemerge.algorithms.base import Estimator
 from statemerge.algorithms.counting import estimate_by_counting
 from statemerge.algorithms.pomdp import POMDP, to_table
 from statemerge.algorithms.trace import Trace, TraceError
-from statemerge.pipeline import InputError, Param
+from statemerge.pipeline import InputError, Param, ParamError
 
 __all__ = ["TraceRows", "read_trace", "state_labels", "model_table", "counted_model", "history_frame",
-           "align_states", "example_trace", "params_of", "estimator_kwargs", "SMOOTHING"]
+           "align_states", "example_trace", "params_of", "estimator_kwargs", "SMOOTHING", "GAUSSIAN_COLUMNS",
+           "gaussian_columns", "likelihood_outputs"]
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,31 @@ class TraceRows:
     episode: np.ndarray
     step: np.ndarray
 
+    # the trace's arrays and labels, for stages that work on them directly
+    @property
+    def obs(self) -> np.ndarray:
+        return self.trace.obs
+
+    @property
+    def act(self) -> np.ndarray:
+        return self.trace.act
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return self.trace.lengths
+
+    @property
+    def obs_labels(self) -> tuple[str, ...]:
+        return self.trace.obs_labels
+
+    @property
+    def action_labels(self) -> tuple[str, ...]:
+        return self.trace.action_labels
+
+    @property
+    def n_actions(self) -> int:
+        return self.trace.n_actions
+
     def where(self, t: int) -> str:
         return f"episode {int(self.episode[t])}, step {int(self.step[t])}"
 
@@ -57,7 +83,8 @@ class TraceRows:
 def read_trace(table: Any, *, columns: Sequence[str] | None = None, what: str = "trace") -> TraceRows:
     """A TRACE table (polars DataFrame or pyarrow Table) as :class:`TraceRows`; bad data -> one-line InputError.
 
-    ``columns``: take these continuous columns as ``(N, D)`` observations instead of the ``obs`` symbols.
+    ``columns``: take these continuous columns as ``(N, D)`` observations instead of the ``obs`` symbols
+    (``obs_labels`` = the column names).
     """
     df = table if isinstance(table, pl.DataFrame) else pl.from_arrow(table)
     assert isinstance(df, pl.DataFrame)
@@ -80,7 +107,7 @@ def read_trace(table: Any, *, columns: Sequence[str] | None = None, what: str = 
             raise InputError(f"{what}: column '{columns[c]}' is null or not finite at episode {episode[t]}, "
                              f"step {step[t]}; continuous observations must be finite")
         obs: np.ndarray = X
-        obs_labels: tuple[str, ...] = ()
+        obs_labels: tuple[str, ...] = tuple(columns)
     else:
         if df["obs"].null_count():
             t = int(df["obs"].is_null().arg_max() or 0)
@@ -98,6 +125,8 @@ def read_trace(table: Any, *, columns: Sequence[str] | None = None, what: str = 
     except TraceError as exc:
         if exc.index is not None:
             t = exc.index
+            if exc.problem:
+                raise InputError(f"{what}: {exc.problem} at episode {episode[t]}, step {step[t]} ({exc.rule})") from None
             raise InputError(f"{what}: at episode {episode[t]}, step {step[t]}: "
                              f"{str(exc).removeprefix('trace: ')}") from None
         raise InputError(f"{what}: {str(exc).removeprefix('trace: ')}") from None
@@ -110,9 +139,22 @@ def state_labels(rows: TraceRows, states: np.ndarray) -> pl.DataFrame:
                         schema={"episode": pl.Int32, "step": pl.Int32, "state": pl.Int32}, strict=False)
 
 
-def model_table(model: POMDP) -> pa.Table:
-    """The MODEL table of a POMDP (see schemas/model.py)."""
-    return to_table(model)
+def model_table(model: POMDP, emission: Any = None, columns: Sequence[str] = ()) -> pa.Table:
+    """The MODEL table of a POMDP (see schemas/model.py).
+
+    With a Gaussian ``emission`` (``means``/``var`` (K, D)), the rows "mean" and "var" are appended
+    (i = state, j = column index, p = value, label = the column name from ``columns``).
+    """
+    table = to_table(model)
+    if emission is None or not hasattr(emission, "means"):
+        return table
+    rows: dict[str, list[Any]] = {"kind": [], "a": [], "i": [], "j": [], "p": [], "label": []}
+    for kind, arr in (("mean", emission.means), ("var", emission.var)):
+        for i in range(arr.shape[0]):
+            for j, col in enumerate(columns):
+                for c, v in zip(rows, (kind, None, i, j, float(arr[i, j]), str(col))):
+                    rows[c].append(v)
+    return pa.concat_tables([table, pa.table(rows, schema=table.schema)])
 
 
 def counted_model(rows: TraceRows, states: np.ndarray, n_states: int, smoothing: float) -> pa.Table:
@@ -231,6 +273,33 @@ def estimator_kwargs(params: Mapping[str, Any], *, rename: Mapping[str, str] | N
     """The estimator's keyword arguments from validated stage params (the inverse of ``params_of``'s rename)."""
     back = {v: k for k, v in (rename or {}).items()}
     return {back.get(k, k): v for k, v in params.items() if k not in drop}
+
+
+#: the continuous columns of the likelihood learners (BW, SGA) with emission = "gaussian"
+GAUSSIAN_COLUMNS = Param("columns", list, default=[],
+                         doc="gaussian: the trace's float columns (e.g. [\"ir1\", \"ir2\"])")
+
+
+def gaussian_columns(stage_name: str, params: dict[str, Any]) -> list[str] | None:
+    """The continuous columns for Gaussian emissions (None for discrete); one-line ParamError if misused."""
+    columns = list(params.get("columns") or [])
+    emission = params.get("emission", "discrete")
+    if emission == "gaussian":
+        if not columns or not all(isinstance(c, str) and c for c in columns) or len(set(columns)) != len(columns):
+            raise ParamError(f"stage '{stage_name}': parameter 'columns' must name the trace's float columns for "
+                             f"emission = 'gaussian' (a non-empty list of distinct names), got {columns!r}")
+        return columns
+    for name, default in (("columns", []), ("fixed_variance", 0.0), ("init", "random")):
+        if params.get(name, default) != default:
+            raise ParamError(f"stage '{stage_name}': parameter '{name}' applies to emission = 'gaussian' only, got "
+                             f"{params[name]!r} with emission = {emission!r}")
+    return None
+
+
+def likelihood_outputs(rows: TraceRows, est: Any, columns: list[str] | None) -> dict[str, Any]:
+    """MODEL (with Gaussian mean/var rows), LEARNING_HISTORY and Viterbi STATE_LABELS of a fitted BW/SGA."""
+    return {"model": model_table(est.model_, est.emission_ if columns else None, columns or ()),
+            "history": history_frame(est.histories_, est.best_restart_), "labels": state_labels(rows, est.labels_)}
 
 
 #: the counted model's pseudo-count, shared by the counting stages (estimate, oracle)

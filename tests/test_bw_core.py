@@ -177,7 +177,7 @@ def test_unvisited_action_rows_are_empty():
 
 
 def test_missing_action_inside_episode_is_rejected():
-    with pytest.raises(ValueError, match="inside an episode"):
+    with pytest.raises(ValueError, match="no action at step 1 of episode 0"):
         prepare(np.array([0, 1, 0]), np.array([0, -1, 0]), None)
 
 

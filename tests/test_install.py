@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -12,8 +13,11 @@ REPO = Path(__file__).resolve().parents[1]
 
 def test_installed_package_runs_the_quick_start(tmp_path: Path) -> None:
     target = tmp_path / "site"
+    src = tmp_path / "src"  # a copy, so that the build leaves no build/ folder in the checkout
+    shutil.copytree(REPO, src, symlinks=True, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "artifacts", "build", "*.egg-info", "__pycache__", "tests", "bench"))
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
-                    "--target", str(target), str(REPO)], check=True, capture_output=True, text=True)
+                    "--target", str(target), str(src)], check=True, capture_output=True, text=True)
     # the installed copy holds every subpackage as real files (the symlinks of the checkout are resolved)
     for sub in ("pipeline", "stages", "datasets", "schemas", "algorithms"):
         assert (target / "statemerge" / sub / "__init__.py").is_file(), sub

@@ -53,7 +53,7 @@ def test_read_trace_conventions():
         read_trace(df.with_columns(pl.lit(None, dtype=pl.Int32).alias("obs")))
     srt = df.sort(["episode", "step"])
     bad = srt.with_columns(srt["action"].scatter(3, None))
-    with pytest.raises(InputError, match="episode 0, step 3: no action"):
+    with pytest.raises(InputError, match="no action at episode 0, step 3"):
         read_trace(bad)
 
 
