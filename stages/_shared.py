@@ -126,7 +126,8 @@ def read_trace(table: Any, *, columns: Sequence[str] | None = None, what: str = 
         if exc.index is not None:
             t = exc.index
             if exc.problem:
-                raise InputError(f"{what}: {exc.problem} at episode {episode[t]}, step {step[t]} ({exc.rule})") from None
+                raise InputError(f"{what}: {exc.problem} at episode {episode[t]}, step {step[t]} "
+                                 f"({exc.rule})") from None
             raise InputError(f"{what}: at episode {episode[t]}, step {step[t]}: "
                              f"{str(exc).removeprefix('trace: ')}") from None
         raise InputError(f"{what}: {str(exc).removeprefix('trace: ')}") from None
