@@ -1,5 +1,9 @@
 """The MCAP conformance suite (416 files) read through statemerge's reader layer.
 
+The files are vendored in ``tests/data/mcap-conformance/`` (MIT, see its LICENSE and README), so a
+plain clone runs all 416; the test list comes from ``SHA256SUMS.mcap.txt``, so a missing or altered
+file fails (never skips).
+
 Streamed read: every record in file order, into chunks, MessageIndex left out, must equal the
 ``records`` of the expected .json.  Indexed read (summary + chunk index, as upstream's Python
 indexed runner): only where upstream applies it -- variants with ch, chx, mx, rch, rsh and at
@@ -8,6 +12,7 @@ least one Message; the expected value is built from ``records`` as upstream's ru
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -15,8 +20,10 @@ import pytest
 
 from statemerge.datasets.mcap_io import read_indexed, read_streamed
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "mcap-conformance" / "data"
-FILES = sorted(DATA.glob("*/*.mcap"))
+SUITE = Path(__file__).resolve().parent / "data" / "mcap-conformance"
+SUMS = {SUITE / name: digest for digest, name in
+        (line.split(maxsplit=1) for line in (SUITE / "SHA256SUMS.mcap.txt").read_text().splitlines() if line.strip())}
+FILES = sorted(SUMS)
 INDEXED_FEATURES = {"ch", "chx", "mx", "rch", "rsh"}
 
 
@@ -59,11 +66,14 @@ def _expected_indexed(records: list[dict]) -> dict:
 
 def test_suite_is_complete() -> None:
     assert len(FILES) == 416
+    assert sorted(SUITE.glob("data/*/*.mcap")) == FILES  # nothing missing, nothing unlisted
+    assert (SUITE / "LICENSE").read_text().startswith("MIT License")
     assert sum(_indexed_applies(_expected(f)) for f in FILES) == 16
 
 
 @pytest.mark.parametrize("mcap", FILES, ids=[f.stem for f in FILES])
 def test_conformance(mcap: Path) -> None:
+    assert hashlib.sha256(mcap.read_bytes()).hexdigest() == SUMS[mcap], f"{mcap} differs from SHA256SUMS.mcap.txt"
     doc = _expected(mcap)
     got = {"records": read_streamed(mcap)}
     assert _norm(got) == _norm({"records": doc["records"]})
