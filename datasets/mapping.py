@@ -60,248 +60,29 @@ message within ``tolerance_ms``.  Both are vectorised with ``np.searchsorted``.
 
 from __future__ import annotations
 
-import math
-import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
 
+from statemerge.datasets.mapping_spec import MAX_SYMBOLS, MappingError, check_mapping, validate_mapping
+from statemerge.datasets.mcap_errors import fmt_ns
+from statemerge.datasets.mcap_errors import name as quote_name
 from statemerge.datasets.mcap_io import (
     BadReadingError,
     McapInputError,
     McapSource,
     MissingTopicError,
+    TooManyStepsError,
     TopicData,
     UnknownActionError,
     collect_topics,
 )
-from statemerge.pipeline.errors import ParamError
+from statemerge.pipeline.errors import ParamError, shorten
 
 __all__ = ["MappingError", "validate_mapping", "check_mapping", "ingest_source", "IngestResult"]
-
-_RESERVED = {"episode", "step", "t_ns", "action", "obs", "reward"}
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-
-
-class MappingError(ParamError, ValueError):
-    """The source mapping is malformed (one line naming the field). A ValueError too, so that
-    ``Param(check=)`` reports it as a parameter error of the stage."""
-
-
-# --- validation ---------------------------------------------------------------------------------
-
-def _err(path: str, msg: str) -> MappingError:
-    return MappingError(f"mapping: field '{path}' {msg}")
-
-
-def _need_dict(v: Any, path: str) -> dict[str, Any]:
-    if not isinstance(v, dict):
-        raise _err(path, f"must be a table, got {type(v).__name__} {v!r}")
-    return v
-
-
-def _keys(d: dict[str, Any], path: str, allowed: set[str]) -> None:
-    bad = sorted(set(d) - allowed)
-    if bad:
-        raise _err(f"{path}.{bad[0]}" if path else bad[0], f"is not a known key (allowed: {sorted(allowed)})")
-
-
-def _str(d: dict[str, Any], key: str, path: str, required: bool = True) -> str | None:
-    v = d.get(key)
-    if v is None:
-        if required:
-            raise _err(f"{path}.{key}", "is required")
-        return None
-    if not isinstance(v, str) or not v:
-        raise _err(f"{path}.{key}", f"must be a non-empty string, got {v!r}")
-    return v
-
-
-def _num(v: Any, path: str, positive: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise _err(path, f"must be a finite number, got {v!r}")
-    if positive and v <= 0:
-        raise _err(path, f"must be > 0, got {v!r}")
-    return float(v)
-
-
-def _bool(d: dict[str, Any], key: str, path: str) -> bool:
-    v = d.get(key, False)
-    if not isinstance(v, bool):
-        raise _err(f"{path}.{key}", f"must be true or false, got {v!r}")
-    return v
-
-
-_TOPIC_KEYS = {"topic", "field", "optional"}
-
-
-def _topic_entry(v: Any, path: str, extra: set[str] = frozenset(), need_field: bool = True) -> dict[str, Any]:
-    d = _need_dict(v, path)
-    _keys(d, path, _TOPIC_KEYS | set(extra))
-    out = {"topic": _str(d, "topic", path), "optional": _bool(d, "optional", path)}
-    if "fields" not in extra or "fields" not in d:
-        out["field"] = _str(d, "field", path, required=need_field)
-    return out
-
-
-def _str_list(v: Any, path: str) -> list[str]:
-    if not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v):
-        raise _err(path, f"must be a non-empty list of strings, got {v!r}")
-    if len(set(v)) != len(v):
-        raise _err(path, f"has duplicates: {v!r}")
-    return list(v)
-
-
-def _component(v: Any, path: str) -> dict[str, Any]:
-    d = _need_dict(v, path)
-    extra = {"symbols", "bins", "compass", "offset_deg", "heading", "fields", "n"}
-    out = _topic_entry(d, path, extra, need_field="fields" not in d)
-    kinds = [k for k in ("symbols", "bins", "compass") if k in d]
-    if len(kinds) > 1:
-        raise _err(path, f"may have only one of symbols, bins, compass; got {kinds}")
-    if "fields" in d:
-        out["fields"] = _str_list(d["fields"], f"{path}.fields")
-        if len(out["fields"]) != 2 or d.get("heading") != "atan2":
-            raise _err(f"{path}.fields", "must be two fields [x, y] together with heading = \"atan2\"")
-        if "compass" not in d:
-            raise _err(f"{path}.heading", "needs compass = N (the number of sectors)")
-    elif "heading" in d:
-        raise _err(f"{path}.heading", "needs fields = [x, y]")
-    if "symbols" in d:
-        out["symbols"] = _str_list(d["symbols"], f"{path}.symbols")
-        out["n"] = len(out["symbols"])
-        out["kind"] = "symbols"
-    elif "bins" in d:
-        e = d["bins"]
-        if not isinstance(e, list) or not e:
-            raise _err(f"{path}.bins", f"must be a non-empty list of bin edges, got {e!r}")
-        edges = [_num(x, f"{path}.bins") for x in e]
-        if any(b <= a for a, b in zip(edges, edges[1:])):
-            raise _err(f"{path}.bins", f"must be strictly increasing, got {e!r}")
-        out["bins"] = edges
-        out["n"] = len(edges) + 1
-        out["kind"] = "bins"
-    elif "compass" in d:
-        c = d["compass"]
-        if isinstance(c, bool) or not isinstance(c, int) or c < 2:
-            raise _err(f"{path}.compass", f"must be an integer >= 2, got {c!r}")
-        out["n"] = c
-        out["offset_deg"] = _num(d.get("offset_deg", 0.0), f"{path}.offset_deg")
-        out["kind"] = "compass"
-    else:
-        out["kind"] = "int"
-        if "n" in d:
-            n = d["n"]
-            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-                raise _err(f"{path}.n", f"must be an integer >= 1, got {n!r}")
-            out["n"] = n
-    if "offset_deg" in d and out["kind"] != "compass":
-        raise _err(f"{path}.offset_deg", "only applies with compass = N")
-    return out
-
-
-def validate_mapping(mapping: Any) -> dict[str, Any]:
-    """Check a mapping and return its normalised form; raises MappingError naming the bad field."""
-    m = _need_dict(mapping, "<mapping>")
-    _keys(m, "", {"action", "control", "obs", "continuous", "reward", "episode", "truth", "description"})
-    if "action" not in m:
-        raise _err("action", "is required (which topic and field is the action)")
-    a = _need_dict(m["action"], "action")
-    action = _topic_entry(a, "action", {"labels", "twist", "fields", "max_distance"}, need_field="twist" not in a)
-    if action["optional"]:
-        raise _err("action.optional", "cannot be true: the action topic defines the trace")
-    if "labels" in a:
-        action["labels"] = _str_list(a["labels"], "action.labels")
-    if "twist" in a:
-        tw = _need_dict(a["twist"], "action.twist")
-        if not tw:
-            raise _err("action.twist", "must name at least one command")
-        fields = _str_list(a.get("fields", ["linear.x", "angular.z"]), "action.fields")
-        cmds: dict[str, list[float]] = {}
-        for lab, vec in tw.items():
-            if not isinstance(vec, list) or len(vec) != len(fields):
-                raise _err(f"action.twist.{lab}", f"must be a list of {len(fields)} numbers ({fields}), got {vec!r}")
-            cmds[lab] = [_num(x, f"action.twist.{lab}") for x in vec]
-        action["twist"] = cmds
-        action["fields"] = fields
-        if "labels" in action:
-            raise _err("action.labels", "is implied by action.twist (its keys, in order)")
-        action["labels"] = list(cmds)
-        if "max_distance" in a:
-            action["max_distance"] = _num(a["max_distance"], "action.max_distance", positive=True)
-    else:
-        for k in ("fields", "max_distance"):
-            if k in a:
-                raise _err(f"action.{k}", "only applies with action.twist")
-    out: dict[str, Any] = {"action": action}
-
-    ctl = _need_dict(m.get("control", {"topic": action["topic"]}), "control")
-    _keys(ctl, "control", {"topic", "period_ms"})
-    if ("topic" in ctl) == ("period_ms" in ctl):
-        raise _err("control", "must have exactly one of topic or period_ms")
-    out["control"] = ({"topic": _str(ctl, "topic", "control")} if "topic" in ctl
-                      else {"period_ms": _num(ctl["period_ms"], "control.period_ms", positive=True)})
-
-    obs = m.get("obs")
-    if obs is not None:
-        comps = obs if isinstance(obs, list) else [obs]
-        if not comps:
-            raise _err("obs", "must not be an empty list")
-        out["obs"] = [_component(c, f"obs[{i}]" if isinstance(obs, list) else "obs") for i, c in enumerate(comps)]
-        if len(comps) > 1:
-            for i, c in enumerate(out["obs"]):
-                if "n" not in c:
-                    raise _err(f"obs[{i}].n", "is required when components are combined (number of values)")
-    else:
-        out["obs"] = []
-
-    cont = _need_dict(m.get("continuous", {}), "continuous")
-    out["continuous"] = {}
-    for name, e in cont.items():
-        path = f"continuous.{name}"
-        if not _NAME.match(name) or name in _RESERVED:
-            raise _err(path, f"is not a usable column name (reserved: {sorted(_RESERVED)})")
-        ent = _topic_entry(e, path, {"scale", "clip"})
-        ent["scale"] = _num(e.get("scale", 1.0), f"{path}.scale")
-        if "clip" in e:
-            c = e["clip"]
-            if not isinstance(c, list) or len(c) != 2:
-                raise _err(f"{path}.clip", f"must be [lo, hi], got {c!r}")
-            lo, hi = _num(c[0], f"{path}.clip"), _num(c[1], f"{path}.clip")
-            if hi < lo:
-                raise _err(f"{path}.clip", f"must have lo <= hi, got {c!r}")
-            ent["clip"] = [lo, hi]
-        out["continuous"][name] = ent
-
-    out["reward"] = _topic_entry(m["reward"], "reward") if "reward" in m else None
-
-    ep = m.get("episode")
-    if ep is None:
-        out["episode"] = None
-    else:
-        ep = _need_dict(ep, "episode")
-        if ep.get("per_file") is not None:
-            _keys(ep, "episode", {"per_file"})
-            out["episode"] = {"per_file": _bool(ep, "per_file", "episode")} if ep["per_file"] else None
-        else:
-            out["episode"] = _topic_entry(ep, "episode", need_field=False)
-
-    truth = _need_dict(m.get("truth", {}), "truth")
-    out["truth"] = {}
-    for name, e in truth.items():
-        path = f"truth.{name}"
-        if not _NAME.match(name) or name in {"episode", "step", "t_ns"}:
-            raise _err(path, "is not a usable column name")
-        out["truth"][name] = _topic_entry(e, path)
-    return out
-
-
-def check_mapping(mapping: Any) -> None:
-    """The ``check=`` hook of the ingest stage's ``mapping`` param."""
-    validate_mapping(mapping)
-
 
 # --- ingest -------------------------------------------------------------------------------------
 
@@ -355,33 +136,67 @@ class _Ctx:
         if td is None:
             if optional:
                 return None
-            present = ", ".join(f"'{t}' ({n} msgs)" for t, n in sorted(self.counts.items())) or "none"
-            raise MissingTopicError(f"{self.source.root}: topic '{topic}' (mapping field '{path}') has no messages "
-                                    f"in the log; topics present: {present}")
+            items = sorted(self.counts.items())
+            present = ", ".join(f"{quote_name(t)} ({n} msgs)" for t, n in items[:_LISTED]) or "none"
+            if len(items) > _LISTED:
+                present += f", ... ({len(items)} topics)"
+            raise MissingTopicError(f"{self.source.root}: topic {quote_name(topic)} (mapping field '{path}') has no "
+                                    f"messages in the log; topics present: {present}")
         return td
 
     @staticmethod
     def where(td: TopicData, k: int) -> str:
-        return (f"{td.files[td.file_idx[k]]}: topic '{td.topic}': message at log time {int(td.t_ns[k])} ns "
-                f"(byte offset {int(td.offsets[k])})")
+        return td.where(k)
 
 
-def _floats(ctx: _Ctx, td: TopicData, fname: str, what: str) -> np.ndarray:
+_LISTED = 20  # topics listed in a missing-topic error
+
+
+def _first_not(vals: list[Any], ok: Callable[[Any], bool]) -> int:
+    return next(k for k, v in enumerate(vals) if not ok(v))
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _floats(ctx: _Ctx, td: TopicData, fname: str, what: str, finite: bool = True) -> np.ndarray:
+    """The field as float64 readings.  Types are checked before numpy sees the list: a string
+    is not a reading (and a 2 MB one must not become a 2 MB-per-row numpy array)."""
     vals = td.values[fname]
+    if not set(map(type, vals)) <= {float, int}:
+        k = _first_not(vals, _is_number)
+        raise BadReadingError(f"{td.where(k)}: field '{fname}' ({what}) is not a number: {shorten(vals[k])}")
     try:
         arr = np.asarray(vals, dtype=np.float64)
-        if arr.ndim != 1:
-            raise ValueError("not a scalar")
-    except (TypeError, ValueError):
-        for k, v in enumerate(vals):
-            if isinstance(v, bool) or not isinstance(v, int | float):
-                raise BadReadingError(f"{ctx.where(td, k)}: field '{fname}' ({what}) is not a number: {v!r}") from None
-        raise
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        k = int(np.argmax(bad))
-        raise BadReadingError(f"{ctx.where(td, k)}: field '{fname}' ({what}) is {arr[k]}, not a finite reading")
+    except OverflowError:
+        k = _first_not(vals, lambda v: abs(v) <= 1.7976931348623157e308)
+        raise BadReadingError(f"{td.where(k)}: field '{fname}' ({what}) is {shorten(vals[k])}, too large for a "
+                              f"float64 reading") from None
+    if finite:
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise BadReadingError(f"{td.where(k)}: field '{fname}' ({what}) is {arr[k]}, not a finite reading")
     return arr
+
+
+def _ints(ctx: _Ctx, td: TopicData, fname: str, what: str, lo: int, hi: int, noun: str) -> np.ndarray:
+    """The field as int64 values in lo..hi (Python ints are range-checked before numpy converts them)."""
+    vals = td.values[fname]
+    if not set(map(type, vals)) <= {int}:
+        k = _first_not(vals, _is_int)
+        raise BadReadingError(f"{td.where(k)}: field '{fname}' ({what}) must be an integer {noun}, got "
+                              f"{shorten(vals[k])}")
+    if vals and not (lo <= min(vals) and max(vals) <= hi):
+        k = _first_not(vals, lambda v: lo <= v <= hi)
+        raise BadReadingError(f"{td.where(k)}: field '{fname}' ({what}) has {noun} {shorten(vals[k])}, not in "
+                              f"{lo}..{hi}")
+    return np.asarray(vals, dtype=np.int64)
 
 
 def _segments(m: dict[str, Any], td: TopicData) -> np.ndarray:
@@ -399,7 +214,8 @@ def _align(steps_t: np.ndarray, steps_seg: np.ndarray, td: TopicData, td_seg: np
         T = steps_t[sm]
         if tm.size == 0:
             raise MissingTopicError(f"{ctx.source.files[int(seg)] if steps_seg.any() else ctx.source.root}: "
-                                    f"topic '{td.topic}' (mapping field '{path}') has no messages in this file")
+                                    f"topic {quote_name(td.topic)} (mapping field '{path}') has no messages in "
+                                    f"this file")
         order = tm[np.argsort(td.t_ns[tm], kind="stable")]
         ts = td.t_ns[order]
         if mode == "hold":
@@ -407,9 +223,10 @@ def _align(steps_t: np.ndarray, steps_seg: np.ndarray, td: TopicData, td_seg: np
             bad = i < 0
             if bad.any():
                 k = int(np.argmax(bad))
-                raise McapInputError(f"{_step_where(ctx, step_td, step_src, sm[k], T[k])}: topic '{td.topic}' "
+                raise McapInputError(f"{_step_where(ctx, step_td, step_src, sm[k], T[k])}: topic "
+                                     f"{quote_name(td.topic)} "
                                      f"(mapping field '{path}') has no message at or before this step "
-                                     f"(its first message is at {int(ts[0])} ns)")
+                                     f"(its first message is at {fmt_ns(int(ts[0]))})")
             out[sm] = order[i]
         else:
             j = np.searchsorted(ts, T, side="left")
@@ -420,7 +237,8 @@ def _align(steps_t: np.ndarray, steps_seg: np.ndarray, td: TopicData, td_seg: np
             bad = dt > tol_ns
             if bad.any():
                 k = int(np.argmax(bad))
-                raise McapInputError(f"{_step_where(ctx, step_td, step_src, sm[k], T[k])}: topic '{td.topic}' "
+                raise McapInputError(f"{_step_where(ctx, step_td, step_src, sm[k], T[k])}: topic "
+                                     f"{quote_name(td.topic)} "
                                      f"(mapping field '{path}') has no message within {tol_ns / 1e6:g} ms "
                                      f"(nearest is {int(dt[k]) / 1e6:g} ms away)")
             out[sm] = order[pick]
@@ -429,8 +247,8 @@ def _align(steps_t: np.ndarray, steps_seg: np.ndarray, td: TopicData, td_seg: np
 
 def _step_where(ctx: _Ctx, step_td: TopicData | None, step_src: np.ndarray, k: int, t: int) -> str:
     if step_td is not None and step_src[k] >= 0:
-        return f"{step_td.files[step_td.file_idx[step_src[k]]]}: control step at log time {int(t)} ns"
-    return f"{ctx.source.root}: control step at log time {int(t)} ns"
+        return f"{step_td.files[step_td.file_idx[step_src[k]]]}: control step at log time {fmt_ns(int(t))}"
+    return f"{ctx.source.root}: control step at log time {fmt_ns(int(t))}"
 
 
 def _action_labels(ctx: _Ctx, a: dict[str, Any], td: TopicData) -> tuple[np.ndarray, list[str]]:
@@ -445,16 +263,13 @@ def _action_labels(ctx: _Ctx, a: dict[str, Any], td: TopicData) -> tuple[np.ndar
             if far.any():
                 k = int(np.argmax(far))
                 raise UnknownActionError(
-                    f"{ctx.where(td, k)}: command {tuple(float(x) for x in X[k])} is not a known action: "
-                    f"nearest named command '{a['labels'][idx[k]]}' is {d[k, idx[k]]:.3g} away "
+                    f"{td.where(k)}: command {tuple(float(x) for x in X[k])} is not a known action: "
+                    f"nearest named command {shorten(a['labels'][idx[k]])} is {d[k, idx[k]]:.3g} away "
                     f"(max_distance {a['max_distance']:g})")
         return idx.astype(np.int64), list(a["labels"])
     vals = td.values[a["field"]]
     labels: list[str] | None = a.get("labels")
-    if labels is not None:
-        lut = {lab: i for i, lab in enumerate(labels)}
-    else:
-        lut = {}
+    lut: dict[str, int] = {lab: i for i, lab in enumerate(labels)} if labels is not None else {}
     idx = np.empty(len(vals), dtype=np.int64)
     for k, v in enumerate(vals):
         if v is None:
@@ -463,22 +278,23 @@ def _action_labels(ctx: _Ctx, a: dict[str, Any], td: TopicData) -> tuple[np.ndar
             i = lut.get(v)
             if i is None:
                 if labels is not None:
-                    raise UnknownActionError(f"{ctx.where(td, k)}: unknown action label '{v}' in field "
-                                             f"'{a['field']}'; known labels: {labels}")
+                    raise UnknownActionError(f"{td.where(k)}: unknown action label {shorten(v)} in field "
+                                             f"'{a['field']}'; known labels: {shorten(labels, 200)}")
                 i = lut[v] = len(lut)
             idx[k] = i
-        elif isinstance(v, int) and not isinstance(v, bool) and labels is not None:
+        elif _is_int(v) and labels is not None:
             if not 0 <= v < len(labels):
-                raise UnknownActionError(f"{ctx.where(td, k)}: action index {v} in field '{a['field']}' is not "
-                                         f"in 0..{len(labels) - 1} (labels {labels})")
+                raise UnknownActionError(f"{td.where(k)}: action index {shorten(v)} in field '{a['field']}' is not "
+                                         f"in 0..{len(labels) - 1} (labels {shorten(labels, 200)})")
             idx[k] = v
         else:
-            raise UnknownActionError(f"{ctx.where(td, k)}: action field '{a['field']}' must be a string label"
-                                     f"{' or an index into labels' if labels else ''}, got {v!r}")
+            raise UnknownActionError(f"{td.where(k)}: action field '{a['field']}' must be a string label"
+                                     f"{' or an index into labels' if labels else ''}, got {shorten(v)}")
     if labels is None:
         # deterministic dictionary: sorted labels (first-appearance order depends on the log)
-        found = sorted(lut, key=lambda s: s)
-        remap = np.asarray([found.index(lab) for lab in lut], dtype=np.int64)
+        found = sorted(lut)
+        rank = {lab: i for i, lab in enumerate(found)}
+        remap = np.asarray([rank[lab] for lab in lut], dtype=np.int64)
         idx = np.where(idx >= 0, remap[np.maximum(idx, 0)] if remap.size else idx, -1)
         labels = found
     return idx, labels
@@ -494,8 +310,8 @@ def _component_values(ctx: _Ctx, c: dict[str, Any], td: TopicData, path: str) ->
         for k, v in enumerate(vals):
             i = lut.get(v) if isinstance(v, str) else None
             if i is None:
-                raise BadReadingError(f"{ctx.where(td, k)}: field '{c['field']}' ({path}) has symbol {v!r}, "
-                                      f"not one of {c['symbols']}")
+                raise BadReadingError(f"{td.where(k)}: field '{c['field']}' ({path}) has symbol {shorten(v)}, "
+                                      f"not one of {shorten(c['symbols'], 200)}")
             out[k] = i
         return out
     if kind == "bins":
@@ -510,26 +326,44 @@ def _component_values(ctx: _Ctx, c: dict[str, Any], td: TopicData, path: str) ->
         n = c["n"]
         width = 2 * np.pi / n
         return (np.floor((ang - np.deg2rad(c["offset_deg"])) / width + 0.5).astype(np.int64)) % n
-    vals = td.values[c["field"]]
-    try:
-        arr = np.asarray(vals)
-        ok = arr.ndim == 1 and (arr.dtype.kind in "iu" or arr.size == 0)
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        for k, v in enumerate(vals):
-            if isinstance(v, bool) or not isinstance(v, int):
-                raise BadReadingError(f"{ctx.where(td, k)}: field '{c['field']}' ({path}) must be an integer "
-                                      f"symbol, got {v!r}")
-    arr = np.asarray(vals, dtype=np.int64)
-    hi = c.get("n")
-    bad = (arr < 0) | (arr >= hi) if hi is not None else arr < 0
-    if bad.any():
-        k = int(np.argmax(bad))
-        rng = f"0..{hi - 1}" if hi is not None else ">= 0"
-        raise BadReadingError(f"{ctx.where(td, k)}: field '{c['field']}' ({path}) has symbol {int(arr[k])}, "
-                              f"not in {rng}")
-    return arr
+    hi = c["n"] - 1 if "n" in c else MAX_SYMBOLS
+    return _ints(ctx, td, c["field"], path, 0, hi, "symbol")
+
+
+# control.period_ms: the grid may have at most this many steps per logged message of the mapped topics
+# (and at least MIN_STEP_LIMIT): a longer grid is a time span the log does not fill (one message at a
+# wrong, far-off log time), and would cost memory in proportion to the span, not to the log.
+STEPS_PER_MESSAGE = 100
+MIN_STEP_LIMIT = 10_000
+
+
+def _grid(m: dict[str, Any], atd: TopicData, n_messages: int) -> tuple[np.ndarray, np.ndarray]:
+    """Control steps on a regular grid (period_ms) from the first to the last action message, per segment."""
+    per_ms = m["control"]["period_ms"]
+    per = int(round(per_ms * 1e6))
+    if per < 1:
+        raise MappingError(f"mapping.control.period_ms: expected at least 1e-06 (1 ns), got {per_ms!r}")
+    aseg = _segments(m, atd)
+    spans = []
+    for seg in np.unique(aseg):
+        t = atd.t_ns[aseg == seg]
+        t0, t1 = int(t.min()), int(t.max())
+        spans.append((seg, t0, t1, (t1 - t0) // per + 1))
+    total = sum(s[3] for s in spans)
+    limit = max(MIN_STEP_LIMIT, STEPS_PER_MESSAGE * n_messages)
+    if total > limit:
+        seg, t0, t1, n = max(spans, key=lambda s: s[3])
+        where = atd.files[int(seg)] if len(spans) > 1 else (atd.files[0] if len(atd.files) == 1 else "the log")
+        raise TooManyStepsError(
+            f"{where}: control.period_ms = {per_ms:g} over the action messages' time span {fmt_ns(t0)} .. "
+            f"{fmt_ns(t1)} makes {total} steps for {n_messages} logged messages (limit: {STEPS_PER_MESSAGE} "
+            f"steps per message, at least {MIN_STEP_LIMIT}); a log time is far off, or period_ms is too small "
+            f"for this log")
+    ts, ss = [], []
+    for seg, t0, _t1, n in spans:
+        ts.append(t0 + per * np.arange(n, dtype=np.int64))
+        ss.append(np.full(n, seg, dtype=np.int64))
+    return np.concatenate(ts), np.concatenate(ss)
 
 
 def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "hold", tolerance_ms: float = 50.0,
@@ -540,7 +374,8 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
         raise ParamError(f"align must be 'hold' or 'nearest', got {align!r}")
     tol_ns = int(round(float(tolerance_ms) * 1e6))
     want, roles = _wanted(m)
-    data, counts, damages = collect_topics(source, want, recover=recover)
+    per_file = bool(m["episode"] and m["episode"].get("per_file"))
+    data, counts, damages = collect_topics(source, want, recover=recover, per_file=per_file)
     ctx = _Ctx(source, data, counts)
     a = m["action"]
     atd = ctx.topic(a["topic"], "action.topic")
@@ -555,15 +390,7 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
         step_src = order  # index into ctd of each step
         step_td: TopicData | None = ctd
     else:
-        per = int(round(m["control"]["period_ms"] * 1e6))
-        aseg = _segments(m, atd)
-        ts, ss = [], []
-        for seg in np.unique(aseg):
-            t = atd.t_ns[aseg == seg]
-            g = np.arange(int(t.min()), int(t.max()) + 1, per, dtype=np.int64)
-            ts.append(g)
-            ss.append(np.full(g.size, seg, dtype=np.int64))
-        steps_t, steps_seg = np.concatenate(ts), np.concatenate(ss)
+        steps_t, steps_seg = _grid(m, atd, sum(int(td.t_ns.size) for td in data.values()))
         step_src = np.full(steps_t.size, -1, dtype=np.int64)
         step_td = None
     n = steps_t.size
@@ -581,12 +408,12 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
     ep = m["episode"]
     if ep is None:
         ep_raw = steps_seg * 0
-    elif ep.get("per_file"):
+    elif "topic" not in ep:  # per_file only: one episode per file
         ep_raw = steps_seg
     else:
         etd = ctx.topic(ep["topic"], "episode.topic", ep["optional"])
         if etd is None:
-            ep_raw = steps_seg * 0
+            ep_raw = steps_seg.copy()
         else:
             ep_raw = _align(steps_t, steps_seg, etd, _segments(m, etd), "hold", tol_ns, ctx, "episode", step_td,
                             step_src)
@@ -610,8 +437,6 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
             sym = _component_values(ctx, c, td, path)
             obs += mult * sym[aligned(td, path)]
             mult *= c.get("n", 1)
-        if obs.size and obs.max() > np.iinfo(np.int32).max:
-            raise MappingError("mapping: field 'obs' combines to more symbols than fit in int32")
     cont: dict[str, np.ndarray] = {}
     for name, e in m["continuous"].items():
         path = f"continuous.{name}"
@@ -619,8 +444,7 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
         if td is None:
             continue
         if "clip" in e:
-            raw = td.values[e["field"]]
-            arr = np.asarray(raw, dtype=np.float64) if raw else np.zeros(0)
+            arr = _floats(ctx, td, e["field"], path, finite=False)
             if np.isnan(arr).any():
                 _floats(ctx, td, e["field"], path)  # raises naming the message
             vals = np.clip(arr, *e["clip"])
@@ -676,12 +500,7 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
             if td is None:
                 continue
             if name == "state":
-                vals = td.values[e["field"]]
-                bad = [k for k, v in enumerate(vals) if isinstance(v, bool) or not isinstance(v, int)]
-                if bad:
-                    raise BadReadingError(f"{ctx.where(td, bad[0])}: field '{e['field']}' ({path}) must be an "
-                                          f"integer state, got {vals[bad[0]]!r}")
-                v = np.asarray(vals, dtype=np.int64)[aligned(td, path)]
+                v = _ints(ctx, td, e["field"], path, -(2**31), 2**31 - 1, "state")[aligned(td, path)]
                 tcols["state"] = pa.array(v.astype(np.int32))
             else:
                 tcols[name] = pa.array(_floats(ctx, td, e["field"], path)[aligned(td, path)])

@@ -1,114 +1,81 @@
 """The MCAP reader layer: every MCAP byte statemerge reads goes through here.
 
-It wraps PyPI ``mcap`` 1.6.0 (``StreamReader``, ``SeekingReader``) and its decoder factories
-(ROS 2 CDR via ``mcap_ros2.decoder.DecoderFactory``, protobuf via
+Record framing, damage and recovery live in :mod:`statemerge.datasets.mcap_records` (bounded
+reads; recover mode keeps every intact chunk) and the error family in
+:mod:`statemerge.datasets.mcap_errors`; this module re-exports both.  Decoding uses mcap's decoder
+factories (ROS 2 CDR via ``mcap_ros2.decoder.DecoderFactory``, protobuf via
 ``mcap_protobuf.decoder.DecoderFactory``, and :class:`JsonDecoderFactory` for ``json`` channels),
-and turns every failure into one :class:`McapInputError` line naming the file, the topic (when
-there is one) and the byte offset or log time.
+and every failure becomes one :class:`McapInputError` line naming the file, the topic and the
+message's position: ``byte offset N`` for a top-level record, ``message i of n in the chunk at byte
+offset N`` for a message inside a (compressed) chunk.  Log times are quoted in seconds and ns.
 
 Inputs (:func:`resolve_source`): one ``.mcap`` file, a folder of ``.mcap`` files (read in name
-order), or a ROS 2 bag folder (``metadata.yaml`` + the ``.mcap`` files it lists).
+order), or a ROS 2 bag folder (``metadata.yaml`` + the ``.mcap`` files it lists).  Special files
+(devices, FIFOs, sockets) are refused with a one-line error, never opened blocking.
 
-Damage.  mcap 1.6.0 fails in several ways on a damaged file: on a truncated file the seeking
-reader raises ``RecordLengthLimitExceeded`` (it reads the "footer" from whatever bytes end the
-file) and the streaming reader raises a bare ``struct.error`` (or ``EndOfFile``) after yielding
-the records before the damage.  This layer reads in file order with the streaming reader, keeps
-the offset of every record, and on any failure inspects the bytes at the failing offset itself
-to say what happened (truncated / corrupt).  In *recover* mode it keeps every record before the
-damage -- including the complete records inside a cut-off chunk, salvaged by decompressing the
-bytes that are there -- and describes what was lost in a :class:`Damage` value (the ingest
-stage writes it into its report; ``mcap recover`` reports a lossy recovery the same way).
+A folder's files are one timeline unless the mapping says ``episode = { per_file = true }``: a file
+whose messages on a topic start before the previous file's end on that topic (two runs whose
+clocks overlap, or a clock that restarts) is an :class:`OverlappingFilesError` naming both files,
+never a silently interleaved trace.
 """
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import operator
 import re
-import struct
+import stat
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from struct import error as struct_error
 from typing import Any
 
 import numpy as np
-from mcap.data_stream import ReadDataStream
 from mcap.decoder import DecoderFactory
 from mcap.exceptions import McapError
-from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Footer, McapRecord, Message, MessageIndex, Schema
+from mcap.records import Channel, McapRecord, Message, MessageIndex, Schema
 from mcap.serialization import stringify_record
-from mcap.stream_reader import StreamReader, breakup_chunk
 
-from statemerge.pipeline.errors import InputError
+from statemerge.datasets.mcap_errors import (
+    BadLogTimeError,
+    BadReadingError,
+    BadSourceError,
+    CorruptMcapError,
+    EmptyMcapError,
+    McapInputError,
+    MissingFieldError,
+    MissingTopicError,
+    NotMcapError,
+    OverlappingFilesError,
+    TimeBackwardsError,
+    TooManyStepsError,
+    TruncatedMcapError,
+    UndecodableMessageError,
+    UnknownActionError,
+    exc_text,
+    fmt_ns,
+    name,
+    one_line,
+    shorten,
+)
+from statemerge.datasets.mcap_records import MAGIC, Block, Damage, iter_blocks, open_log, read_summary
 
 __all__ = [
     "McapInputError", "EmptyMcapError", "NotMcapError", "TruncatedMcapError", "CorruptMcapError",
     "BadSourceError", "MissingTopicError", "UndecodableMessageError", "MissingFieldError",
-    "TimeBackwardsError", "BadReadingError", "UnknownActionError",
-    "McapSource", "Damage", "TopicData", "JsonDecoderFactory",
+    "TimeBackwardsError", "OverlappingFilesError", "BadLogTimeError", "BadReadingError", "UnknownActionError",
+    "TooManyStepsError", "MAGIC",
+    "McapSource", "Damage", "Block", "TopicData", "JsonDecoderFactory",
     "resolve_source", "iter_blocks", "iter_records", "read_streamed", "read_indexed",
-    "collect_topics", "make_getter", "decoder_factories", "iter_decoded", "summary_message_count",
+    "collect_topics", "make_getter", "decoder_factories", "decoder_for", "iter_decoded", "summary_message_count",
+    "field_names",
 ]
 
-MAGIC = b"\x89MCAP0\r\n"
-_RECORD_LIMIT = 4 * 2**30  # mcap's default record_size_limit
-
-
-# --- errors -------------------------------------------------------------------------------------
-
-class McapInputError(InputError):
-    """Root of every bad-log error (exit status 2, one line)."""
-
-
-class EmptyMcapError(McapInputError):
-    """The file has no bytes."""
-
-
-class NotMcapError(McapInputError):
-    """The file does not start with the MCAP magic (garbage bytes or another format)."""
-
-
-class TruncatedMcapError(McapInputError):
-    """The file ends inside a record (or before the closing magic)."""
-
-
-class CorruptMcapError(McapInputError):
-    """A record is malformed: impossible length, bad CRC, undecompressible chunk, ..."""
-
-
-class BadSourceError(McapInputError):
-    """The path is neither an .mcap file, a folder of them, nor a usable ROS 2 bag."""
-
-
-class MissingTopicError(McapInputError):
-    """A topic the mapping needs has no messages in the log."""
-
-
-class UndecodableMessageError(McapInputError):
-    """A message's bytes cannot be decoded with its channel's encoding and schema."""
-
-
-class MissingFieldError(McapInputError):
-    """A decoded message lacks the field the mapping names."""
-
-
-class TimeBackwardsError(McapInputError):
-    """Log times on one topic decrease in file order."""
-
-
-class BadReadingError(McapInputError):
-    """A reading is NaN or infinite (or not a number)."""
-
-
-class UnknownActionError(McapInputError):
-    """An action label (or command) is not in the mapping's list."""
-
-
-def _one_line(text: object) -> str:
-    return " ".join(str(text).split())
+I64_MAX = 2**63 - 1
 
 
 # --- inputs -------------------------------------------------------------------------------------
@@ -123,11 +90,28 @@ class McapSource:
     bag_message_counts: dict[str, int] = field(default_factory=dict, compare=False)  # ROS 2 bag only
 
 
+def _special(p: Path) -> str | None:
+    """What ``p`` is when it is neither a regular file nor a folder (None otherwise)."""
+    try:
+        mode = p.stat().st_mode
+    except OSError:
+        return None
+    for test, what in ((stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return what
+    return None
+
+
 def resolve_source(path: str | Path) -> McapSource:
     """Resolve an .mcap file, a folder of .mcap files or a ROS 2 bag folder (metadata.yaml)."""
     p = Path(path)
     if not p.exists():
         raise BadSourceError(f"{p}: no such file or folder")
+    what = _special(p)
+    if what is not None:
+        raise BadSourceError(f"{p}: is {what}, not a regular file; a log must be an .mcap file, a folder of "
+                             f".mcap files or a ROS 2 bag folder")
     if p.is_file():
         if p.name == "metadata.yaml":
             return resolve_source(p.parent)
@@ -135,7 +119,10 @@ def resolve_source(path: str | Path) -> McapSource:
     meta = p / "metadata.yaml"
     if meta.is_file():
         return _resolve_bag(p, meta)
-    files = tuple(sorted(q for q in p.iterdir() if q.is_file() and q.suffix == ".mcap"))
+    try:
+        files = tuple(sorted(q for q in p.iterdir() if q.suffix == ".mcap" and q.is_file()))
+    except OSError as exc:
+        raise BadSourceError(f"{p}: cannot list the folder ({exc.strerror or type(exc).__name__})") from None
     if not files:
         raise BadSourceError(f"{p}: folder holds no .mcap files and no ROS 2 metadata.yaml")
     return McapSource(p, "folder", files)
@@ -145,22 +132,35 @@ def _resolve_bag(folder: Path, meta: Path) -> McapSource:
     import yaml
 
     try:
+        if meta.stat().st_size > 16 * 2**20:
+            raise ValueError(f"{meta.stat().st_size} bytes, too large for bag metadata")
         doc = yaml.safe_load(meta.read_text())
         info = doc["rosbag2_bagfile_information"]
+        if not isinstance(info, dict):
+            raise TypeError("rosbag2_bagfile_information is not a mapping")
     except Exception as exc:  # noqa: BLE001 - any YAML/shape problem is the same user error
-        raise BadSourceError(f"{meta}: not a ROS 2 bag metadata file ({_one_line(exc)})") from None
+        raise BadSourceError(f"{meta}: not a ROS 2 bag metadata file ({exc_text(exc)})") from None
     storage = info.get("storage_identifier", "")
     if storage != "mcap":
-        raise BadSourceError(f"{meta}: ROS 2 bag storage is '{storage}', only 'mcap' is supported")
+        raise BadSourceError(f"{meta}: ROS 2 bag storage is {shorten(storage)}, only 'mcap' is supported")
     if info.get("compression_mode"):
         raise BadSourceError(f"{meta}: compressed ROS 2 bags (compression_mode "
-                             f"'{info['compression_mode']}') are not supported; decompress with ros2 bag convert")
-    rel = info.get("relative_file_paths") or [f["path"] for f in info.get("files", [])]
+                             f"{shorten(info['compression_mode'])}) are not supported; decompress with "
+                             f"ros2 bag convert")
+    rel = info.get("relative_file_paths") or [f.get("path") for f in info.get("files", []) or []
+                                               if isinstance(f, dict)]
+    if not isinstance(rel, list):
+        raise BadSourceError(f"{meta}: relative_file_paths must be a list of file names, got {shorten(rel)}")
     files = []
     for r in rel:
+        if not isinstance(r, str) or not r:
+            raise BadSourceError(f"{meta}: relative_file_paths holds {shorten(r)}, not a file name")
         f = folder / r
+        what = _special(f)
+        if what is not None:
+            raise BadSourceError(f"{meta}: lists {shorten(r)}, which is {what}, not a regular file")
         if not f.is_file():
-            raise BadSourceError(f"{meta}: lists '{r}' but {f} does not exist")
+            raise BadSourceError(f"{meta}: lists {shorten(r)} but {f} does not exist")
         files.append(f)
     counts: dict[str, int] = {}
     for t in info.get("topics_with_message_count", []) or []:
@@ -171,221 +171,14 @@ def _resolve_bag(folder: Path, meta: Path) -> McapSource:
     return McapSource(folder, "ros2bag", tuple(files), counts)
 
 
-# --- record stream with offsets and damage handling ----------------------------------------------
-
-@dataclass
-class Damage:
-    """Where and how a file is damaged, and what reading it lost (recover mode).
-
-    offset:            byte offset of the first record that could not be read
-    kind:              "truncated" or "corrupt"
-    detail:            one-line description
-    bytes_lost:        bytes from ``offset`` to the end of the file not read as whole records
-    salvaged_messages: messages recovered from inside a cut-off chunk (already counted as kept)
-    messages_lost:     exact count when the file's statistics (or bag metadata) survive, else None
-    """
-
-    file: str
-    offset: int
-    kind: str
-    detail: str
-    bytes_lost: int
-    salvaged_messages: int = 0
-    messages_lost: int | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
-
-    def error(self) -> McapInputError:
-        cls = TruncatedMcapError if self.kind == "truncated" else CorruptMcapError
-        return cls(f"{self.file}: {self.detail} (rerun with recover = true to keep the messages before "
-                   f"byte offset {self.offset})")
-
-
-def _describe_head(head: bytes) -> str:
-    if head.startswith(b"PAR1"):
-        return "it looks like a Parquet file"
-    if head.startswith(b"#ROSBAG"):
-        return "it looks like a ROS 1 bag"
-    if head.startswith(b"SQLite format"):
-        return "it looks like an SQLite database (a ROS 2 sqlite3 bag?)"
-    if head.startswith(b"\x1f\x8b"):
-        return "it looks like a gzip file"
-    if head.startswith((b"{", b"[")):
-        return "it looks like JSON text"
-    if head and all(32 <= b < 127 or b in (9, 10, 13) for b in head):
-        return "it looks like text"
-    return "garbage bytes"
-
-
-def _check_magic(path: Path) -> int:
-    size = path.stat().st_size
-    if size == 0:
-        raise EmptyMcapError(f"{path}: empty file (0 bytes), not an MCAP log")
-    with open(path, "rb") as f:
-        head = f.read(64)
-    if head[:8] != MAGIC:
-        if len(head) < 8 and MAGIC.startswith(head):
-            raise TruncatedMcapError(f"{path}: truncated MCAP: the file is {size} bytes and ends "
-                                     f"inside the 8-byte magic at byte offset 0")
-        raise NotMcapError(f"{path}: not an MCAP file: the first bytes {head[:8]!r} at byte offset 0 are "
-                           f"not the MCAP magic ({_describe_head(head)})")
-    return size
-
-
-def _diagnose(path: Path, offset: int, size: int, exc: BaseException, after_footer: bool) -> Damage:
-    """Classify the failure of the record starting at ``offset`` from the bytes there."""
-    lost = size - offset
-    if after_footer:
-        return Damage(str(path), offset, "truncated" if lost < 8 else "corrupt",
-                      f"{'truncated' if lost < 8 else 'corrupt'} MCAP: the footer is not followed by the "
-                      f"closing magic at byte offset {offset}", lost)
-    with open(path, "rb") as f:
-        f.seek(offset)
-        hdr = f.read(9)
-    if not hdr:
-        return Damage(str(path), offset, "truncated",
-                      f"truncated MCAP: the file ends at byte offset {size} after a complete record, without "
-                      f"the data end, summary and footer", lost)
-    if len(hdr) < 9:
-        return Damage(str(path), offset, "truncated",
-                      f"truncated MCAP: the file ends at byte offset {size}, inside the record header "
-                      f"that starts at byte offset {offset}", lost)
-    opcode, length = struct.unpack("<BQ", hdr)
-    try:
-        name = Opcode(opcode).name
-    except ValueError:
-        name = None
-    if name is not None and offset + 9 + length > size and length <= _RECORD_LIMIT:
-        return Damage(str(path), offset, "truncated",
-                      f"truncated MCAP: the {name} record at byte offset {offset} claims {length} bytes but "
-                      f"the file ends {size - offset - 9} bytes later", lost)
-    if name is None or length > size:
-        return Damage(str(path), offset, "corrupt",
-                      f"corrupt MCAP: invalid record at byte offset {offset} (opcode 0x{opcode:02x}, "
-                      f"length {length})", lost)
-    return Damage(str(path), offset, "corrupt",
-                  f"corrupt MCAP: the {name} record at byte offset {offset} cannot be read "
-                  f"({type(exc).__name__}: {_one_line(exc) or 'no detail'})", lost)
-
-
-def _salvage_chunk(path: Path, offset: int) -> list[McapRecord]:
-    """The complete Schema/Channel/Message records inside a cut-off Chunk at ``offset``."""
-    with open(path, "rb") as f:
-        f.seek(offset)
-        buf = f.read()
-    try:
-        pos = 9
-        _start, _end, usize, _crc = struct.unpack_from("<QQQI", buf, pos)
-        pos += 28
-        (clen,) = struct.unpack_from("<I", buf, pos)
-        pos += 4
-        compression = buf[pos:pos + clen].decode()
-        pos += clen
-        pos += 8  # records length
-        data = buf[pos:]
-        if compression == "zstd":
-            import zstandard
-
-            data = zstandard.ZstdDecompressor().decompressobj().decompress(data)
-        elif compression == "lz4":
-            import lz4.frame
-
-            data = lz4.frame.LZ4FrameDecompressor().decompress(data)
-        elif compression:
-            return []
-    except Exception:  # noqa: BLE001 - a chunk too damaged to salvage just yields nothing
-        return []
-    out: list[McapRecord] = []
-    stream = ReadDataStream(io.BytesIO(data))
-    p = 0
-    n = len(data)
-    while p + 9 <= n:
-        op, length = struct.unpack_from("<BQ", data, p)
-        if p + 9 + length > n:
-            break
-        stream = ReadDataStream(io.BytesIO(data[p + 9:p + 9 + length]))
-        try:
-            if op == Opcode.MESSAGE:
-                out.append(Message.read(stream, length))
-            elif op == Opcode.CHANNEL:
-                out.append(Channel.read(stream))
-            elif op == Opcode.SCHEMA:
-                out.append(Schema.read(stream))
-        except Exception:  # noqa: BLE001 - stop at the first unreadable inner record
-            break
-        p += 9 + length
-    return out
-
-
-def iter_blocks(path: str | Path, *, recover: bool = False, validate_crcs: bool = True,
-                damages: list[Damage] | None = None) -> Iterator[tuple[int, list[McapRecord]]]:
-    """Yield ``(byte_offset, records)`` in file order: one list per Chunk (its inner records) and a
-    one-element list per top-level record.
-
-    Strict mode raises a :class:`McapInputError` at the first damage.  With ``recover=True`` the
-    iteration stops there instead, after yielding the complete records of a cut-off chunk, and a
-    :class:`Damage` is appended to ``damages``.
-    """
-    path = Path(path)
-    size = _check_magic(path)
-    with open(path, "rb") as f:
-        records = StreamReader(f, emit_chunks=True, validate_crcs=validate_crcs).records
-        end = len(MAGIC)
-        after_footer = False
-        while True:
-            start = end
-            try:
-                rec = next(records)
-            except StopIteration:
-                return
-            except Exception as exc:  # noqa: BLE001 - mcap raises struct.error, EndOfFile, McapError, ...
-                dmg = _diagnose(path, start, size, exc, after_footer)
-                if not recover:
-                    raise dmg.error() from None
-                if dmg.kind == "truncated" and not after_footer:
-                    salvaged = _salvage_chunk_if_chunk(path, start)
-                    if salvaged:
-                        dmg.salvaged_messages = sum(type(r) is Message for r in salvaged)
-                        yield start, salvaged
-                if damages is not None:
-                    damages.append(dmg)
-                return
-            end = f.tell()
-            if type(rec) is Chunk:
-                try:
-                    inner = breakup_chunk(rec, validate_crc=validate_crcs)
-                except Exception as exc:  # noqa: BLE001 - bad CRC, bad compression, bad inner record
-                    dmg = Damage(str(path), start, "corrupt",
-                                 f"corrupt MCAP: the chunk at byte offset {start} cannot be read "
-                                 f"({type(exc).__name__}: {_one_line(exc) or 'no detail'})", size - start)
-                    if not recover:
-                        raise dmg.error() from None
-                    if damages is not None:
-                        damages.append(dmg)
-                    return
-                yield start, inner
-            else:
-                if type(rec) is Footer:
-                    after_footer = True
-                yield start, [rec]
-
-
-def _salvage_chunk_if_chunk(path: Path, offset: int) -> list[McapRecord]:
-    with open(path, "rb") as f:
-        f.seek(offset)
-        op = f.read(1)
-    if op and op[0] == Opcode.CHUNK:
-        return _salvage_chunk(path, offset)
-    return []
-
+# --- records ------------------------------------------------------------------------------------
 
 def iter_records(path: str | Path, **kw: Any) -> Iterator[tuple[int, McapRecord]]:
     """Every record in file order as ``(byte_offset, record)``, going into chunks (the Chunk
     record itself is not yielded; its inner records carry the chunk's offset)."""
-    for off, recs in iter_blocks(path, **kw):
-        for r in recs:
-            yield off, r
+    for blk in iter_blocks(path, **kw):
+        for r in blk.records:
+            yield blk.offset, r
 
 
 def read_streamed(path: str | Path) -> list[dict[str, Any]]:
@@ -397,17 +190,18 @@ def read_streamed(path: str | Path) -> list[dict[str, Any]]:
 def read_indexed(path: str | Path) -> dict[str, list[dict[str, Any]]]:
     """The conformance suite's indexed-read form, through mcap's SeekingReader (summary + index)."""
     path = Path(path)
-    size = _check_magic(path)
+    f, size = open_log(path)
     try:
-        with open(path, "rb") as f:
+        with f:
+            f.seek(0)
             reader = SeekingReader(f, validate_crcs=True)
             summary = reader.get_summary()
             messages = [stringify_record(m) for _, _, m in reader.iter_messages(log_time_order=True)]
-    except (McapError, struct.error, ValueError) as exc:
+    except (McapError, struct_error, ValueError) as exc:
         # mcap 1.6.0 on a truncated file: RecordLengthLimitExceeded (the "footer" is garbage)
         raise CorruptMcapError(f"{path}: the summary/index of this {size}-byte file cannot be read "
-                               f"({type(exc).__name__}: {_one_line(exc)}); read it in file order instead "
-                               f"(recover = true keeps the undamaged prefix)") from None
+                               f"({exc_text(exc)}); read it in file order instead "
+                               f"(recover = true keeps every intact record)") from None
     if summary is None:
         return {"schemas": [], "channels": [], "messages": messages, "statistics": []}
     return {
@@ -419,12 +213,13 @@ def read_indexed(path: str | Path) -> dict[str, list[dict[str, Any]]]:
 
 
 def summary_message_count(path: str | Path) -> int | None:
-    """Total message count from the file's Statistics record, or None when unreadable."""
+    """Total message count from the file's intact Statistics record, or None."""
     try:
-        with open(path, "rb") as f:
-            s = SeekingReader(f).get_summary()
-    except Exception:  # noqa: BLE001 - a damaged summary just means "unknown"
+        f, size = open_log(Path(path))
+    except McapInputError:
         return None
+    with f:
+        s = read_summary(f, size)
     if s is None or s.statistics is None:
         return None
     return int(s.statistics.message_count)
@@ -449,6 +244,25 @@ def decoder_factories() -> list[DecoderFactory]:
     return [JsonDecoderFactory(), Ros2Factory(), ProtobufFactory()]
 
 
+def decoder_for(factories: list[DecoderFactory], message_encoding: str,
+                schema: Schema | None) -> Callable[[bytes], Any] | None:
+    """The first factory's decoder for a channel, or None.  A schema the factory cannot parse raises
+    ``ValueError`` whose text includes what the parser printed: the vendored ROS 2 message parser
+    prints its own ``Error processing ...`` line to stderr before raising, which is captured here so
+    that the user sees one line (ours), not two."""
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured):
+            for fac in factories:
+                dec = fac.decoder_for(message_encoding, schema)
+                if dec is not None:
+                    return dec
+    except Exception as exc:  # noqa: BLE001 - any parser failure is one bad-schema error
+        said = one_line(captured.getvalue(), 120)
+        raise ValueError(exc_text(exc) + (f" (the parser said: {said})" if said else "")) from None
+    return None
+
+
 _PART = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
 
 
@@ -456,8 +270,8 @@ def make_getter(path: str, sample: Any) -> Callable[[Any], Any]:
     """A fast accessor for a dotted field path (``magnetic_field.x``, ``ranges[3]``), chosen for
     the decoded type of ``sample`` (dicts from JSON, attribute objects from CDR/protobuf)."""
     parts: list[str | int] = []
-    for name, idx in _PART.findall(path):
-        parts.append(int(idx) if idx else name)
+    for key, idx in _PART.findall(path):
+        parts.append(int(idx) if idx else key)
     if isinstance(sample, dict):
         if len(parts) == 1:
             return operator.itemgetter(parts[0])
@@ -477,7 +291,8 @@ def make_getter(path: str, sample: Any) -> Callable[[Any], Any]:
     return get_mixed
 
 
-def _field_names(msg: Any) -> list[str]:
+def field_names(msg: Any) -> list[str]:
+    """The field names of a decoded message (dict keys, ROS 2 slots, protobuf fields)."""
     if isinstance(msg, dict):
         return sorted(msg)
     slots = getattr(msg, "__slots__", None)
@@ -489,178 +304,260 @@ def _field_names(msg: Any) -> list[str]:
     return sorted(k for k in vars(msg)) if hasattr(msg, "__dict__") else []
 
 
+
+
 # --- collecting the topics a mapping needs ------------------------------------------------------
 
 @dataclass
 class TopicData:
-    """The messages of one topic: log times (ns, int64), byte offsets, and one list per field."""
+    """The messages of one topic, in file order.
+
+    t_ns:       log times, ns (int64)
+    offsets:    byte offset of each message's record (of its chunk, for a message inside a chunk)
+    in_chunk:   1-based position of the message among its chunk's messages, 0 for a top-level record
+    chunk_msgs: (file index, chunk offset) -> number of messages in that chunk
+    files:      the source's files; ``file_idx[k]`` indexes it
+    values:     one list per wanted field, in message order
+    """
 
     topic: str
     t_ns: np.ndarray
     offsets: np.ndarray
-    files: list[str]          # file of each message run: files[file_idx[k]]
+    files: list[str]
     file_idx: np.ndarray
     values: dict[str, list[Any]]
     schema: str
     encoding: str
+    in_chunk: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32))
+    chunk_msgs: dict[tuple[int, int], int] = field(default_factory=dict)
+
+    def position(self, k: int) -> str:
+        """Where message ``k`` is: ``byte offset N`` or ``message i of n in the chunk at byte offset N``."""
+        off = int(self.offsets[k])
+        j = int(self.in_chunk[k]) if self.in_chunk.size else 0
+        if j == 0:
+            return f"byte offset {off}"
+        n = self.chunk_msgs.get((int(self.file_idx[k]), off))
+        return f"message {j}{f' of {n}' if n else ''} in the chunk at byte offset {off}"
+
+    def where(self, k: int) -> str:
+        """``FILE: topic 'T': message at log time ... (POSITION)`` for error messages."""
+        return (f"{self.files[self.file_idx[k]]}: topic {name(self.topic)}: message at log time "
+                f"{fmt_ns(int(self.t_ns[k]))} ({self.position(k)})")
 
 
 def collect_topics(source: McapSource, wanted: dict[str, list[str]], *, recover: bool = False,
-                   check_time: bool = True) -> tuple[dict[str, TopicData], dict[str, int], list[Damage]]:
+                   check_time: bool = True, per_file: bool = False
+                   ) -> tuple[dict[str, TopicData], dict[str, int], list[Damage]]:
     """Read the fields ``wanted[topic]`` of every message of the wanted topics.
 
     Returns (data by topic, message count of every topic in the log, damages).  Topics missing
     from the log are simply absent from the result (the mapping names the field that needs them).
     Decoding uses one decoder per channel, built once; other topics are counted, not decoded.
+    ``check_time``: log times must not decrease on a topic, within a file, and across the files
+    of a folder unless ``per_file`` (each file its own timeline).
     """
     acc: dict[str, dict[str, Any]] = {
-        t: {"t": [], "off": [], "fi": [], "vals": {f: [] for f in fs}, "schema": "", "enc": ""}
+        t: {"t": [], "off": [], "j": [], "fi": [], "vals": {f: [] for f in fs}, "schema": "", "enc": ""}
         for t, fs in wanted.items()
     }
     counts: dict[str, int] = {}
     damages: list[Damage] = []
     files: list[str] = [str(p) for p in source.files]
+    chunk_msgs: dict[tuple[int, int], int] = {}
     for fi, path in enumerate(source.files):
         n_damage = len(damages)
-        kept = _collect_file(path, fi, wanted, acc, counts, damages, recover)
-        if len(damages) > n_damage:
-            dmg = damages[-1]
-            total = summary_message_count(path)
-            if total is None and source.kind == "ros2bag" and len(source.files) == 1 and source.bag_message_counts:
-                total = sum(source.bag_message_counts.values())
-            if total is not None:
-                dmg.messages_lost = max(0, total - kept)
+        kept = _collect_file(path, fi, wanted, acc, counts, damages, recover, chunk_msgs)
+        mine = damages[n_damage:]
+        unknown = [d for d in mine if d.messages_lost is None]
+        if len(unknown) == 1 and source.kind == "ros2bag" and len(source.files) == 1 and source.bag_message_counts:
+            known = sum(d.messages_lost or 0 for d in mine)
+            unknown[0].messages_lost = max(0, sum(source.bag_message_counts.values()) - kept - known)
     out: dict[str, TopicData] = {}
     for t, a in acc.items():
         if not a["t"]:
             continue
-        td = TopicData(t, np.asarray(a["t"], dtype=np.int64), np.asarray(a["off"], dtype=np.int64), files,
-                       np.asarray(a["fi"], dtype=np.int32), a["vals"], a["schema"], a["enc"])
+        td = TopicData(t, _times(a["t"], t, files, a), np.asarray(a["off"], dtype=np.int64), files,
+                       np.asarray(a["fi"], dtype=np.int32), a["vals"], a["schema"], a["enc"],
+                       np.asarray(a["j"], dtype=np.int32), chunk_msgs)
         if check_time:
-            _check_monotone(td)
+            _check_monotone(td, across_files=not per_file)
         out[t] = td
     return out, counts, damages
 
 
+def _times(ts: list[int], topic: str, files: list[str], a: dict[str, Any]) -> np.ndarray:
+    try:
+        return np.asarray(ts, dtype=np.int64)
+    except OverflowError:
+        k = next(i for i, t in enumerate(ts) if t > I64_MAX)
+        td = TopicData(topic, np.zeros(len(ts), dtype=np.int64), np.asarray(a["off"], dtype=np.int64), files,
+                       np.asarray(a["fi"], dtype=np.int32), {}, "", "", np.asarray(a["j"], dtype=np.int32))
+        raise BadLogTimeError(f"{td.files[td.file_idx[k]]}: topic {name(topic)}: the message at {td.position(k)} "
+                              f"has log time {ts[k]} ns, beyond the trace's int64 nanoseconds (2**63 ns is in the "
+                              f"year 2262): a damaged or wrong clock") from None
+
+
 def _collect_file(path: Path, fi: int, wanted: dict[str, list[str]], acc: dict[str, dict[str, Any]],
-                  counts: dict[str, int], damages: list[Damage], recover: bool) -> int:
+                  counts: dict[str, int], damages: list[Damage], recover: bool,
+                  chunk_msgs: dict[tuple[int, int], int]) -> int:
     factories = decoder_factories()
     schemas: dict[int, Schema] = {}
-    # channel id -> (topic, decoder, getters|None, t list, off list, fi list, value lists, schema, enc)
+    # channel id -> [topic, decoder, getters|None, t, off, j, fi, value lists, schema, enc, count]
     plan: dict[int, list[Any]] = {}
     skip: dict[int, str] = {}
-    local_counts: dict[int, int] = {}
+    orphans: dict[int, int] = {}
+    first_orphan: int | None = None
     kept = 0
-    for off, recs in iter_blocks(path, recover=recover, damages=damages):
-        for rec in recs:
+    n_damage = len(damages)
+    for blk in iter_blocks(path, recover=recover, damages=damages):
+        off = blk.offset
+        j = 0
+        for rec in blk.records:
             typ = type(rec)
             if typ is Message:
                 kept += 1
+                j += blk.chunk
                 cid = rec.channel_id
                 p = plan.get(cid)
                 if p is None:
-                    local_counts[cid] = local_counts.get(cid, 0) + 1
-                    if cid not in skip:
-                        raise CorruptMcapError(f"{path}: message at byte offset {off} (log time {rec.log_time} ns) "
-                                               f"refers to channel id {cid}, which has no Channel record")
+                    if cid in skip:
+                        counts[skip[cid]] = counts.get(skip[cid], 0) + 1
+                        continue
+                    if not recover:
+                        raise CorruptMcapError(f"{path}: the message at {_pos(blk, j)} (log time "
+                                               f"{fmt_ns(rec.log_time)}) refers to channel id {cid}, which has no "
+                                               f"Channel record")
+                    orphans[cid] = orphans.get(cid, 0) + 1
+                    first_orphan = off if first_orphan is None else first_orphan
                     continue
-                p[9] += 1
+                p[10] += 1
                 try:
                     msg = p[1](rec.data)
                 except Exception as exc:  # noqa: BLE001 - any decoder failure is one user error
                     raise UndecodableMessageError(
-                        f"{path}: topic '{p[0]}': message at log time {rec.log_time} ns (byte offset {off}) "
-                        f"cannot be decoded as {p[7] or 'schemaless'} ({p[8]}): "
-                        f"{type(exc).__name__}: {_one_line(exc)}") from None
+                        f"{path}: topic {name(p[0])}: message at log time {fmt_ns(rec.log_time)} "
+                        f"({_pos(blk, j)}) cannot be decoded as {name(p[8]) if p[8] else 'schemaless'} "
+                        f"({name(p[9])}): {exc_text(exc)}") from None
                 getters = p[2]
                 if getters is None:
-                    getters = p[2] = _getters_for(path, p, msg, rec, off)
+                    getters = p[2] = _getters_for(path, p, msg, rec, blk, j)
                 try:
                     for g, lst in getters:
                         lst.append(g(msg))
                 except (KeyError, AttributeError, IndexError, TypeError):
-                    _raise_missing(path, p, msg, rec, off)
+                    _raise_missing(path, p, msg, rec, blk, j)
                 p[3].append(rec.log_time)
                 p[4].append(off)
-                p[5].append(fi)
+                p[5].append(j)
+                p[6].append(fi)
             elif typ is Schema:
-                schemas[rec.id] = rec
+                schemas.setdefault(rec.id, rec)
             elif typ is Channel:
                 if rec.id in plan or rec.id in skip:
                     continue
                 if rec.topic not in wanted:
                     skip[rec.id] = rec.topic
                     continue
-                schema = schemas.get(rec.schema_id) if rec.schema_id else None
-                if rec.schema_id and schema is None:
-                    raise CorruptMcapError(f"{path}: topic '{rec.topic}': channel at byte offset {off} refers to "
-                                           f"schema id {rec.schema_id}, which has no Schema record")
-                dec = None
-                try:
-                    for fac in factories:
-                        dec = fac.decoder_for(rec.message_encoding, schema)
-                        if dec is not None:
-                            break
-                except Exception as exc:  # noqa: BLE001 - a schema the decoder cannot parse
-                    raise UndecodableMessageError(
-                        f"{path}: topic '{rec.topic}': schema '{schema.name if schema else ''}' "
-                        f"({schema.encoding if schema else 'none'}) at byte offset {off} cannot be parsed: "
-                        f"{type(exc).__name__}: {_one_line(exc)}") from None
-                if dec is None:
-                    raise UndecodableMessageError(
-                        f"{path}: topic '{rec.topic}': no decoder for message encoding "
-                        f"'{rec.message_encoding}' with schema encoding "
-                        f"'{schema.encoding if schema else ''}' (channel at byte offset {off}); supported: "
-                        f"json, cdr (ros2msg), protobuf")
-                a = acc[rec.topic]
-                a["schema"] = schema.name if schema else ""
-                a["enc"] = rec.message_encoding
-                plan[rec.id] = [rec.topic, dec, None, a["t"], a["off"], a["fi"], a["vals"],
-                                a["schema"], rec.message_encoding, 0]
-    for cid, n in local_counts.items():
-        t = skip.get(cid, str(cid))
-        counts[t] = counts.get(t, 0) + n
-    for p in plan.values():
-        counts[p[0]] = counts.get(p[0], 0) + p[9]
+                _plan_channel(path, rec, off, schemas, factories, acc, plan)
+        if blk.chunk and j:
+            chunk_msgs[(fi, off)] = j
+    for pl in plan.values():
+        counts[pl[0]] = counts.get(pl[0], 0) + pl[10]
+    if orphans:
+        n = sum(orphans.values())
+        ids = ", ".join(str(c) for c in sorted(orphans)[:8]) + (", ..." if len(orphans) > 8 else "")
+        how = ("their Channel record was in a damaged part of the file" if len(damages) > n_damage
+               else "the file holds no Channel record for them")
+        damages.append(Damage(str(path), int(first_orphan or 0), "corrupt",
+                              f"{n} messages on channel id {ids} were skipped: {how}", 0, messages_lost=n))
     return kept
 
 
-def _getters_for(path: Path, p: list[Any], msg: Any, rec: Message, off: int) -> list[tuple[Callable, list]]:
+def _pos(blk: Block, j: int) -> str:
+    """Where message ``j`` (1-based) of a block is, for an error message."""
+    if not blk.chunk:
+        return f"byte offset {blk.offset}"
+    n = sum(type(r) is Message for r in blk.records)
+    return f"message {j} of {n} in the chunk at byte offset {blk.offset}"
+
+
+def _plan_channel(path: Path, rec: Channel, off: int, schemas: dict[int, Schema], factories: list[DecoderFactory],
+                  acc: dict[str, dict[str, Any]], plan: dict[int, list[Any]]) -> None:
+    schema = schemas.get(rec.schema_id) if rec.schema_id else None
+    if rec.schema_id and schema is None:
+        raise CorruptMcapError(f"{path}: topic {name(rec.topic)}: the channel at byte offset {off} refers to "
+                               f"schema id {rec.schema_id}, which has no Schema record")
+    sname = name(schema.name) if schema else "''"
+    senc = name(schema.encoding) if schema else "none"
+    try:
+        dec = decoder_for(factories, rec.message_encoding, schema)
+    except ValueError as exc:
+        raise UndecodableMessageError(f"{path}: topic {name(rec.topic)}: schema {sname} ({senc}) at byte offset "
+                                      f"{off} cannot be parsed: {exc}") from None
+    if dec is None:
+        raise UndecodableMessageError(
+            f"{path}: topic {name(rec.topic)}: no decoder for message encoding {name(rec.message_encoding)} "
+            f"with schema encoding {senc} (channel at byte offset {off}); supported: json, cdr (ros2msg), protobuf")
+    a = acc[rec.topic]
+    a["schema"] = schema.name if schema else ""
+    a["enc"] = rec.message_encoding
+    plan[rec.id] = [rec.topic, dec, None, a["t"], a["off"], a["j"], a["fi"], a["vals"], a["schema"],
+                    rec.message_encoding, 0]
+
+
+def _getters_for(path: Path, p: list[Any], msg: Any, rec: Message, blk: Block,
+                 j: int) -> list[tuple[Callable[[Any], Any], list[Any]]]:
     out = []
-    for fname, lst in p[6].items():
+    for fname, lst in p[7].items():
         g = make_getter(fname, msg)
         try:
             g(msg)
         except (KeyError, AttributeError, IndexError, TypeError):
-            _raise_missing(path, p, msg, rec, off, fname)
+            _raise_missing(path, p, msg, rec, blk, j, fname)
         out.append((g, lst))
     return out
 
 
-def _raise_missing(path: Path, p: list[Any], msg: Any, rec: Message, off: int, fname: str | None = None) -> None:
+def _raise_missing(path: Path, p: list[Any], msg: Any, rec: Message, blk: Block, j: int,
+                   fname: str | None = None) -> None:
     if fname is None:
-        for f in p[6]:
+        for f in p[7]:
             try:
                 make_getter(f, msg)(msg)
             except (KeyError, AttributeError, IndexError, TypeError):
                 fname = f
                 break
-    raise MissingFieldError(f"{path}: topic '{p[0]}': field '{fname}' not found in the "
-                            f"{p[7] or 'schemaless'} message at log time {rec.log_time} ns (byte offset {off}); "
-                            f"its fields are {_field_names(msg)}")
+    fields = field_names(msg)
+    shown = ", ".join(repr(f) if len(f) <= 40 else shorten(f, 40) for f in fields[:20])
+    more = f", ... ({len(fields)} fields)" if len(fields) > 20 else ""
+    raise MissingFieldError(f"{path}: topic {name(p[0])}: field '{fname}' not found in the "
+                            f"{name(p[8]) if p[8] else 'schemaless'} message at log time {fmt_ns(rec.log_time)} "
+                            f"({_pos(blk, j)}); its fields are [{shown}{more}]")
 
 
-def _check_monotone(td: TopicData) -> None:
+def _check_monotone(td: TopicData, across_files: bool) -> None:
     t = td.t_ns
     if t.size < 2:
         return
-    # per file unless files continue each other (a split bag); a new file may restart its clock
+    back = t[1:] < t[:-1]
     same_file = td.file_idx[1:] == td.file_idx[:-1]
-    bad = np.flatnonzero((t[1:] < t[:-1]) & same_file)
+    bad = np.flatnonzero(back & same_file)
     if bad.size:
         k = int(bad[0]) + 1
-        raise TimeBackwardsError(f"{td.files[td.file_idx[k]]}: topic '{td.topic}': log time goes backwards at "
-                                 f"byte offset {int(td.offsets[k])}: {int(t[k])} ns after {int(t[k - 1])} ns")
+        raise TimeBackwardsError(f"{td.files[td.file_idx[k]]}: topic {name(td.topic)}: log time goes backwards at "
+                                 f"{td.position(k)}: {fmt_ns(int(t[k]))} after {fmt_ns(int(t[k - 1]))} "
+                                 f"(at {td.position(k - 1)})")
+    if across_files:
+        bad = np.flatnonzero(back & ~same_file)
+        if bad.size:
+            k = int(bad[0]) + 1
+            a, b = td.files[td.file_idx[k - 1]], td.files[td.file_idx[k]]
+            raise OverlappingFilesError(
+                f"{b}: topic {name(td.topic)} starts at {fmt_ns(int(t[k]))}, before the previous file {a} ends "
+                f"it at {fmt_ns(int(t[k - 1]))}: the two files overlap in time or the clock restarts, so they "
+                f"cannot be one timeline; set episode = {{ per_file = true }} in the mapping to read each file "
+                f"as its own run")
 
 
 def iter_decoded(path: str | Path, topics: Iterable[str] | None = None,
@@ -674,14 +571,10 @@ def iter_decoded(path: str | Path, topics: Iterable[str] | None = None,
         if type(rec) is Schema:
             schemas[rec.id] = rec
         elif type(rec) is Channel and rec.id not in decs:
-            schema = schemas.get(rec.schema_id)
-            for fac in factories:
-                d = fac.decoder_for(rec.message_encoding, schema)
-                if d is not None:
-                    decs[rec.id] = (rec.topic, d)
-                    break
+            d = decoder_for(factories, rec.message_encoding, schemas.get(rec.schema_id))
+            if d is not None:
+                decs[rec.id] = (rec.topic, d)
         elif type(rec) is Message and rec.channel_id in decs:
             topic, d = decs[rec.channel_id]
             if want is None or topic in want:
                 yield topic, rec, d(rec.data)
-

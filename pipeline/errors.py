@@ -15,6 +15,7 @@ __all__ = [
     "SchemaError",
     "StoreError",
     "StageFailed",
+    "shorten",
 ]
 
 
@@ -59,3 +60,17 @@ class StageFailed(StatemergeError):
 
     def __reduce__(self):  # picklable across worker processes
         return (type(self), (self.stage, self.node, self.cause, self.tb))
+
+
+def shorten(value: object, limit: int = 60) -> str:
+    """``repr(value)`` for quoting in a one-line error, cut to about ``limit`` characters.
+
+    A long value keeps its start and says how long it was, e.g. ``'7777...' (2097152 chars)``, so an
+    error about a 2 MB string is still one short line. Newlines inside the value are escaped by repr.
+    """
+    if isinstance(value, str | bytes | bytearray) and len(value) > limit:
+        return f"{value[:limit]!r}... ({len(value)} {'chars' if isinstance(value, str) else 'bytes'})"
+    text = repr(value)
+    if len(text) > limit:
+        return f"{text[:limit]}... ({len(text)} chars of repr)"
+    return text

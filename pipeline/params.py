@@ -112,7 +112,8 @@ class Param:
             try:
                 out = self.check(value)
             except (ValueError, TypeError, KeyError) as exc:
-                raise bad(str(exc).strip("'\"")) from None
+                # KeyError's str() adds quotes around the message; other messages keep their own quotes
+                raise bad(str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)) from None
             if out is not None:
                 value = out
         return value

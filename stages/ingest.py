@@ -51,7 +51,7 @@ def _empty_truth() -> pa.Table:
               doc="sensor alignment: sample-and-hold at the step time, or nearest within tolerance_ms"),
         Param("tolerance_ms", float, default=50.0, gt=0.0, doc="max |dt| in ms for align = nearest"),
         Param("recover", bool, default=False,
-              doc="keep every message before damage in a truncated/corrupt log and report what was lost"),
+              doc="skip the damaged parts of a truncated/corrupt log, keep every intact chunk and record the loss"),
     ],
     outputs={"trace": Table(TRACE), "truth": Table(TRUTH), "report": Json()},
     example=_example,
@@ -65,9 +65,13 @@ def ingest(log: Path, *, mapping: dict, align: str, tolerance_ms: float, recover
     res.report["source"]["files"] = [Path(f).name for f in res.report["source"]["files"]]
     for d in res.report["lost"]:
         d["file"] = Path(d["file"]).name
-        known = "unknown" if d["messages_lost"] is None else str(d["messages_lost"])
-        warnings.warn(f"{d['file']}: {d['kind']} log, recovered the messages before byte offset {d['offset']}; "
-                      f"lost {d['bytes_lost']} bytes, {known} messages", stacklevel=1)
+        d["detail"] = d["detail"].replace(str(log), Path(log).name)
+        known = "an unknown number of" if d["messages_lost"] is None else str(d["messages_lost"])
+        then = ("reading resumed at byte offset " + str(d["resumed_at"]) if d["resumed_at"] is not None
+                else "nothing intact after it")
+        warnings.warn(f"{d['file']}: {d['kind']} damage at byte offset {d['offset']}: lost {d['bytes_lost']} bytes "
+                      f"and {known} messages ({d['salvaged_messages']} salvaged from inside it); {then}",
+                      stacklevel=1)
     meta = {"topics_mapped": {t: v["roles"] for t, v in res.report["topics_mapped"].items()},
             "steps": res.report["steps"], "episodes": res.report["episodes"], "lost": res.report["lost"]}
     return {"trace": res.trace, "truth": res.truth if res.truth is not None else _empty_truth(),

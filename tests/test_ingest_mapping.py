@@ -163,7 +163,8 @@ def test_foreign_ros2_log_by_config_alone(tmp_path: Path) -> None:
     ir_only = {"action": mapping["action"], "continuous": {"ir_front": mapping["continuous"]["ir_front"]}}
     near = _ingest(p, ir_only, align="nearest", tolerance_ms=25).trace.column("ir_front").to_pylist()
     assert near == pytest.approx(tr["ir_front"])
-    with pytest.raises(McapInputError, match=r"control step at log time 5020000000 ns: topic '/sensors/ir_front' "
+    with pytest.raises(McapInputError, match=r"control step at log time 5.020000000 s \(5020000000 ns\): topic "
+                                             r"'/sensors/ir_front' "
                                              r"\(mapping field 'continuous.ir_front'\) has no message within 10 ms "
                                              r"\(nearest is 20 ms away\)"):
         _ingest(p, ir_only, align="nearest", tolerance_ms=10)
@@ -197,30 +198,75 @@ def test_ros2_bag_folder_and_per_file_episodes(tmp_path: Path) -> None:
 
 
 def test_mapping_validation_names_the_field() -> None:
+    """Every error: one line naming the field path, what was expected and what was found."""
+    a = {"topic": "/a", "field": "l"}
     cases = [
-        ({}, "field 'action' is required"),
-        ({"action": {"topic": "/a"}}, "field 'action.field' is required"),
-        ({"action": {"topic": "/a", "feild": "x"}}, "field 'action.feild' is not a known key"),
-        ({"action": {"topic": 3, "field": "x"}}, "field 'action.topic' must be a non-empty string, got 3"),
-        ({"action": {"topic": "/a", "twist": {"go": [1.0]}}}, "field 'action.twist.go' must be a list of 2"),
-        ({"action": {"topic": "/a", "field": "l"}, "obs": {"topic": "/o", "field": "s", "bins": [1, 0]}},
-         "field 'obs.bins' must be strictly increasing"),
-        ({"action": {"topic": "/a", "field": "l"}, "obs": [{"topic": "/o", "field": "s"}, {"topic": "/p",
-          "field": "s", "n": 2}]}, "field 'obs[0].n' is required when components are combined"),
-        ({"action": {"topic": "/a", "field": "l"}, "continuous": {"obs": {"topic": "/o", "field": "x"}}},
-         "field 'continuous.obs' is not a usable column name"),
-        ({"action": {"topic": "/a", "field": "l"}, "control": {"topic": "/a", "period_ms": 10}},
-         "field 'control' must have exactly one of topic or period_ms"),
-        ({"action": {"topic": "/a", "field": "l"}, "obs": {"topic": "/o", "field": "h", "compass": 1}},
-         "field 'obs.compass' must be an integer >= 2"),
+        ({}, "mapping.action: required (which topic and field is the action)"),
+        ([1], "mapping: expected a table, got list [1]"),
+        ({"action": {"topic": "/a"}}, "mapping.action.field: required (the label field, or twist"),
+        ({"action": {"topic": "/a", "feild": "x"}}, "mapping.action.feild: not a known key (expected one of: field, "
+                                                   "fields, labels, max_distance, optional, topic, twist), got string 'x'"),
+        ({"action": {"topic": 3, "field": "x"}}, "mapping.action.topic: expected a non-empty string, got integer 3"),
+        ({"action": {"topic": "/a", "twist": {"go": [1.0]}}},
+         "mapping.action.twist.go: expected a list of 2 numbers (for fields linear.x, angular.z), got list [1.0]"),
+        ({"action": {**a, "optional": True}}, "mapping.action.optional: must be false"),
+        ({"action": a, "obs": {"topic": "/o", "field": "s", "bins": [1, 0]}},
+         "mapping.obs.bins: expected a non-empty list of numbers, strictly increasing, got list [1, 0]"),
+        ({"action": a, "obs": [{"topic": "/o", "field": "s"}, {"topic": "/p", "field": "s", "n": 2}]},
+         "mapping.obs[0].n: required when components are combined"),
+        ({"action": a, "obs": [{"topic": "/o", "field": "s", "n": 2**20}, {"topic": "/p", "field": "s", "n": 2**20}]},
+         "mapping.obs: expected components whose numbers of values multiply to at most 2147483647"),
+        ({"action": a, "obs": {"topic": "/o", "field": "s", "symbols": ["x", "y"], "n": 3}},
+         "mapping.obs.n: expected 2 (the number of symbols) or no n, got integer 3"),
+        ({"action": a, "continuous": {"obs": {"topic": "/o", "field": "x"}}},
+         "mapping.continuous.obs: expected a column name"),
+        ({"action": a, "continuous": {"x": {"topic": "/o", "field": "x", "clip": [2, 1]}}},
+         "mapping.continuous.x.clip: expected [lo, hi] with lo <= hi, got list [2.0, 1.0]"),
+        ({"action": a, "control": {"topic": "/a", "period_ms": 10}},
+         "mapping.control: expected exactly one of topic, period_ms, got a table with keys ['period_ms', 'topic']"),
+        ({"action": a, "control": {"period_ms": float("nan")}},
+         "mapping.control.period_ms: expected a finite number > 0, got number nan"),
+        ({"action": a, "obs": {"topic": "/o", "field": "h", "compass": 1}},
+         "mapping.obs.compass: expected an integer >= 2, got integer 1"),
+        ({"action": a, "obs": {"topic": "/o", "field": "h", "compass": True}},
+         "mapping.obs.compass: expected an integer >= 2, got boolean True"),
+        ({"action": a, "episode": {"field": "e"}}, "mapping.episode.field: only applies with topic"),
+        ({"action": a, "obs": {"topic": "/o", "field": "s", "symbols": ["x" * 5000]}, "reward": 3},
+         "mapping.reward: expected a table, got integer 3"),
+        ({"action": a, "truth": {"t_ns": {"topic": "/t", "field": "x"}}}, "mapping.truth.t_ns: expected a column name"),
     ]
     for m, text in cases:
         with pytest.raises(MappingError) as ei:
             validate_mapping(m)
-        assert text in str(ei.value) and "\n" not in str(ei.value), (m, str(ei.value))
+        msg = str(ei.value)
+        assert text in msg and "\n" not in msg and len(msg) < 300, (m, msg)
         assert isinstance(ei.value, ValueError)  # so Param(check=) reports it as a parameter error
     validate_mapping(DISCRETE_MAPPING)
     validate_mapping(tomllib.loads(ROBOT_TOML)["sources"]["lab_robot"])
+
+
+def test_heading_typo_blames_heading_with_balanced_quotes() -> None:
+    """The `heading` typo: the error names obs.heading (not obs.fields), and survives the stage's
+    parameter wrapping with its quotes balanced."""
+    from statemerge.pipeline.params import Param
+
+    m = tomllib.loads(ROBOT_TOML)["sources"]["lab_robot"]
+    m["obs"]["heading"] = "atan"
+    with pytest.raises(MappingError, match=r"^mapping.obs.heading: expected one of 'atan2', got string 'atan'$"):
+        validate_mapping(m)
+    from statemerge.datasets.mapping import check_mapping
+    from statemerge.pipeline.errors import ParamError
+
+    with pytest.raises(ParamError) as ei:
+        Param("mapping", dict, default={}, check=check_mapping).validate(m, "ingest")
+    msg = str(ei.value)
+    assert msg.startswith("stage 'ingest': parameter 'mapping': mapping.obs.heading: expected one of 'atan2', "
+                          "got string 'atan' (got ")
+    assert msg.split(" (got ")[0].count("'") % 2 == 0, msg
+    # and a heading given without the fields it reads blames the heading too
+    m["obs"] = {"topic": "/m", "field": "yaw", "heading": "atan2", "compass": 8}
+    with pytest.raises(MappingError, match=r"mapping.obs.heading: needs fields = \[x, y\] beside it"):
+        validate_mapping(m)
 
 
 # --- bad inputs -------------------------------------------------------------------------------
@@ -262,8 +308,9 @@ def test_missing_topic(tmp_path: Path) -> None:
 
 def test_missing_field(tmp_path: Path) -> None:
     p = _write(tmp_path, _small_log())
-    with pytest.raises(MissingFieldError, match=r"topic '/ir': field 'rnage' not found in the sensor_msgs/msg/Range "
-                                                r"message at log time 10000000 ns \(byte offset \d+\); its fields"):
+    with pytest.raises(MissingFieldError, match=r"topic '/ir': field 'rnage' not found in the 'sensor_msgs/msg/Range' "
+                                                r"message at log time 0.010000000 s \(10000000 ns\) \(message 2 of 18 in "
+                                                r"the chunk at byte offset \d+\); its fields"):
         _ingest(p, {**MAP, "continuous": {"ir": {"topic": "/ir", "field": "rnage"}}})
 
 
@@ -278,8 +325,9 @@ def test_undecodable_message(tmp_path: Path) -> None:
     with pytest.raises(UndecodableMessageError) as ei:
         _ingest(p, MAP | {"continuous": {}})
     msg = str(ei.value)
-    assert msg.startswith(f"{p}: topic '/action': message at log time 7 ns (byte offset ")
-    assert "cannot be decoded as statemerge/Action (json): JSONDecodeError" in msg and "\n" not in msg
+    assert msg.startswith(f"{p}: topic '/action': message at log time 0.000000007 s (7 ns) (message 3 of 3 in the "
+                          f"chunk at byte offset ")
+    assert "cannot be decoded as 'statemerge/Action' ('json'): JSONDecodeError" in msg and "\n" not in msg
     # a CDR message too short for its schema
     w = McapLogWriter()
     w.ros2_channel("/cmd", "geometry_msgs/msg/Twist")
@@ -287,8 +335,8 @@ def test_undecodable_message(tmp_path: Path) -> None:
     w.write("/action", 5, {"label": "go"})
     w.write_raw("/cmd", 9, b"\x00\x01\x00\x00\x01")
     p = _write(tmp_path, w.finish(), "cdr.mcap")
-    with pytest.raises(UndecodableMessageError, match=r"topic '/cmd': message at log time 9 ns .* cannot be decoded "
-                                                      r"as geometry_msgs/msg/Twist \(cdr\)"):
+    with pytest.raises(UndecodableMessageError, match=r"topic '/cmd': message at log time 0.000000009 s \(9 ns\) "
+                                                      r".* cannot be decoded as 'geometry_msgs/msg/Twist' \('cdr'\)"):
         _ingest(p, {"action": {"topic": "/action", "field": "label"},
                     "continuous": {"vx": {"topic": "/cmd", "field": "linear.x"}}})
 
@@ -297,8 +345,10 @@ def test_time_going_backwards(tmp_path: Path) -> None:
     p = _write(tmp_path, _small_log(times=[10, 20, 30, 25, 40, 50]))
     with pytest.raises(TimeBackwardsError) as ei:
         _ingest(p, MAP)
-    assert "log time goes backwards at byte offset" in str(ei.value)
-    assert "25000000 ns after 30000000 ns" in str(ei.value) and str(p) in str(ei.value)
+    # readable times, and the message's place inside the chunk (not just the chunk's offset)
+    assert "log time goes backwards at message 12 of 18 in the chunk at byte offset 35" in str(ei.value)
+    assert "0.025000000 s (25000000 ns) after 0.030000000 s (30000000 ns) (at message 9 of 18" in str(ei.value)
+    assert str(p) in str(ei.value)
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
@@ -306,7 +356,7 @@ def test_nan_or_inf_reading(tmp_path: Path, bad: float) -> None:
     p = _write(tmp_path, _small_log(ranges=[0.5, 0.5, 0.5, 0.5, bad, 0.5]))
     with pytest.raises(BadReadingError) as ei:
         _ingest(p, MAP)
-    assert f"{p}: topic '/ir': message at log time 50000000 ns (byte offset" in str(ei.value)
+    assert f"{p}: topic '/ir': message at log time 0.050000000 s (50000000 ns) (message 14 of 18 in" in str(ei.value)
     assert f"field 'range' (continuous.ir) is {bad}, not a finite reading" in str(ei.value)
     if bad > 0:  # clip turns +inf (a range sensor's "nothing seen") into the maximum
         m = {**MAP, "continuous": {"ir": {"topic": "/ir", "field": "range", "clip": [0.0, 2.0]}}}
@@ -317,7 +367,7 @@ def test_unknown_action_label(tmp_path: Path) -> None:
     p = _write(tmp_path, _small_log(labels=["go", "stop", "go", "jump", "go", "stop"]))
     with pytest.raises(UnknownActionError) as ei:
         _ingest(p, MAP)
-    assert f"{p}: topic '/action': message at log time 40000000 ns (byte offset" in str(ei.value)
+    assert f"{p}: topic '/action': message at log time 0.040000000 s (40000000 ns) (message 12 of 18" in str(ei.value)
     assert "unknown action label 'jump' in field 'label'; known labels: ['go', 'stop']" in str(ei.value)
     # without a labels list every label is accepted, in sorted dictionary order
     m = {**MAP, "action": {"topic": "/action", "field": "label"}}
@@ -330,7 +380,7 @@ def test_twist_too_far_from_any_command(tmp_path: Path) -> None:
     _robot_log(p)
     m = tomllib.loads(ROBOT_TOML)["sources"]["lab_robot"]
     m["action"]["max_distance"] = 0.01
-    with pytest.raises(UnknownActionError, match=r"topic '/base/cmd_vel': message at log time 5020000000 ns .*"
+    with pytest.raises(UnknownActionError, match=r"topic '/base/cmd_vel': message at log time 5.020000000 s .*"
                                                  r"nearest named command 'forward' is 0.0224 away"):
         _ingest(p, m)
 
@@ -346,8 +396,9 @@ def test_symbol_outside_range_and_sensor_missing_at_step(tmp_path: Path) -> None
     w.write("/percept", 20, {"symbol": 0})
     w.write("/action", 30, {"label": "go"})
     p = _write(tmp_path, w.finish(), "late.mcap")
-    with pytest.raises(McapInputError, match=r"control step at log time 10 ns: topic '/percept' \(mapping field "
-                                             r"'obs'\) has no message at or before this step"):
+    with pytest.raises(McapInputError, match=r"control step at log time 0.000000010 s \(10 ns\): topic '/percept' "
+                                             r"\(mapping field 'obs'\) has no message at or before this step \(its "
+                                             r"first message is at 0.000000020 s \(20 ns\)\)"):
         _ingest(p, MAP | {"continuous": {}})
 
 
@@ -387,7 +438,7 @@ def test_protobuf_log_with_combined_obs_and_period_steps(tmp_path: Path) -> None
          "obs": [{"topic": "/bump", "field": "value", "n": 2},
                  {"topic": "/light", "field": "value", "symbols": ["dark", "dim", "bright"]}],
          "continuous": {"sonar": {"topic": "/sonar", "field": "value", "bins_unused": 1}}}
-    with pytest.raises(MappingError, match="field 'continuous.sonar.bins_unused' is not a known key"):
+    with pytest.raises(MappingError, match="mapping.continuous.sonar.bins_unused: not a known key"):
         validate_mapping(m)
     m["continuous"]["sonar"].pop("bins_unused")
     res = _ingest(p, m)
@@ -411,7 +462,7 @@ def test_recover_counts_lost_messages_when_the_summary_survives(tmp_path: Path) 
     p = _write(tmp_path, bytes(data), "ok.mcap")
     from statemerge.datasets.mcap_io import iter_blocks
 
-    chunk_offsets = [o for o, recs in iter_blocks(p) if len(recs) > 1]
+    chunk_offsets = [blk.offset for blk in iter_blocks(p) if blk.chunk]
     assert len(chunk_offsets) > 4
     data[chunk_offsets[3] + 9 + 40 + 100] ^= 0x55  # a flipped byte in the 4th chunk's records
     p = _write(tmp_path, bytes(data), "flipped.mcap")

@@ -125,7 +125,7 @@ def _bad_logs() -> dict[str, tuple[bytes, str]]:
         "unknown_label": (bad_label, "unknown action label 'jump'"),
         "time_backwards": (backwards, "log time goes backwards"),
         "undecodable": (log_with("/percept", 7, b'{"symbol": 1'), "topic '/percept': message at log time "
-                                                                   "1700000000 ns (byte offset"),
+                                                                   "1.700000000 s (1700000000 ns) (message 17 of 82 in the chunk"),
         "nan_reading": (log_with("/reward", 4, b'{"reward": NaN}'), "field 'reward' (reward) is nan, not a finite"),
         "inf_reading": (log_with("/reward", 4, b'{"reward": -Infinity}'), "field 'reward' (reward) is -inf"),
         "missing_topic": (no_percept, "topic '/percept' (mapping field 'obs.topic') has no messages"),
@@ -158,7 +158,8 @@ def test_recover_mode_records_the_loss_in_the_manifest(tmp_path: Path) -> None:
     assert 0 < k < 400 and trace["action"] == act[:k] and trace["obs"] == obs[:k] and trace["t_ns"] == t[:k]
     (lost,) = art.manifest["meta"]["lost"]
     assert lost["kind"] == "truncated" and lost["file"] == "log.mcap" and lost["bytes_lost"] > 0
-    assert any("recovered the messages before byte offset" in w for w in art.manifest["warnings"])
+    assert any("truncated damage at byte offset" in w and "nothing intact after it" in w
+               for w in art.manifest["warnings"])
     assert json.loads(art.file("report").read_text())["lost"] == [lost]
 
 
@@ -170,5 +171,6 @@ def test_bad_mapping_is_a_param_error(tmp_path: Path) -> None:
                                            'obs = { topic = "/percept", feild = "symbol" }'))
     p = run_cli(proj, "run", "ing", "--executor", "serial", check=False)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
-    assert "stage 'ingest': parameter 'mapping'" in p.stderr and "field 'obs.feild' is not a known key" in p.stderr
+    assert "stage 'ingest': parameter 'mapping'" in p.stderr
+    assert "mapping.obs.feild: not a known key (expected one of: " in p.stderr and "got string 'symbol' (got" in p.stderr
     assert _ingest_artifacts(proj) == []

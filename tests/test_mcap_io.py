@@ -84,7 +84,8 @@ def test_writer_is_deterministic_and_readable(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("content, cls, text", [
     (b"", EmptyMcapError, "empty file (0 bytes)"),
-    (bytes(range(7, 200)), NotMcapError, "garbage bytes"),
+    (bytes(range(7, 200)), NotMcapError, "not a format statemerge recognises"),
+    (b"\x89PNG\r\n\x1a\n" + bytes(40), NotMcapError, "looks like a PNG image"),
     (b"PAR1\x00\x00\x00\x00rest-of-a-parquet-file", NotMcapError, "looks like a Parquet file"),
     (b"episode,step,action\n0,0,forward\n", NotMcapError, "looks like text"),
     (b"\x89MCA", TruncatedMcapError, "ends inside the 8-byte magic"),
@@ -156,8 +157,8 @@ def test_recover_keeps_exactly_the_undamaged_prefix(tmp_path: Path, chunking: bo
     for cut in range(9, ends[-1] + 40, 37):
         p.write_bytes(data[:cut])
         damages: list = []
-        kept = [(r.channel_id, r.log_time, r.data) for _, recs in iter_blocks(p, recover=True, damages=damages)
-                for r in recs if type(r) is Message]
+        kept = [(r.channel_id, r.log_time, r.data) for blk in iter_blocks(p, recover=True, damages=damages)
+                for r in blk.records if type(r) is Message]
         expect = sum(e <= cut for e in ends)
         assert kept == all_msgs[:expect], cut
         assert len(damages) == 1 and damages[0].kind == "truncated"
@@ -174,8 +175,8 @@ def test_recover_salvages_a_cut_zstd_chunk(tmp_path: Path) -> None:
     p = tmp_path / "cut.mcap"
     p.write_bytes(data[: off + 9 + int(length * 0.6)])
     damages: list = []
-    kept = [(r.channel_id, r.log_time, r.data) for _, recs in iter_blocks(p, recover=True, damages=damages)
-            for r in recs if type(r) is Message]
+    kept = [(r.channel_id, r.log_time, r.data) for blk in iter_blocks(p, recover=True, damages=damages)
+            for r in blk.records if type(r) is Message]
     assert 0 < len(kept) < len(all_msgs)
     assert kept == all_msgs[: len(kept)]
     assert damages[0].salvaged_messages == len(kept)
@@ -192,16 +193,29 @@ def test_corrupt_middle_and_bad_crc(tmp_path: Path) -> None:
         list(iter_records(p))
     assert f"invalid record at byte offset {k} (opcode 0xee" in str(ei.value)
     damages: list = []
-    assert len([r for _, r in iter_records(p, recover=True, damages=damages) if type(r) is Message]) == 11
-    assert damages[0].kind == "corrupt" and damages[0].offset == k
+    kept = [(r.channel_id, r.log_time, r.data) for _, r in iter_records(p, recover=True, damages=damages)
+            if type(r) is Message]
+    assert kept == _messages(_write_tmp(tmp_path, _log("none", chunking=False)))  # resumed after the 9 bad bytes
+    d, summary = damages
+    assert d.kind == "corrupt" and d.offset == k and d.resumed_at == k + 9 and d.bytes_lost == 9
+    # the 9 inserted bytes shift the summary away from where the footer points: its CRC fails, so the
+    # Statistics cannot be trusted to count the loss (the messages themselves are all there)
+    assert "summary section" in summary.detail and summary.bytes_lost == 0 and summary.messages_lost == 0
+    assert d.messages_lost is None
     # a flipped byte inside a CRC-checked chunk
     data2 = bytearray(_log("none", chunking=True, chunk_size=10_000))
-    off = next(o for o, recs in iter_blocks_offsets(data2, tmp_path) if recs)
+    off = next(o for o, is_chunk in iter_blocks_offsets(data2, tmp_path) if is_chunk)
     data2[off + 9 + 40 + 30] ^= 0xFF
     p.write_bytes(bytes(data2))
     with pytest.raises(CorruptMcapError) as ei:
         list(iter_records(p))
     assert f"the chunk at byte offset {off} cannot be read" in str(ei.value) and "crc" in str(ei.value).lower()
+
+
+def _write_tmp(tmp: Path, data: bytes, name: str = "copy.mcap") -> Path:
+    p = tmp / name
+    p.write_bytes(data)
+    return p
 
 
 def iter_blocks_offsets(data: bytes | bytearray, tmp: Path):
