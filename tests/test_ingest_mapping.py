@@ -204,8 +204,9 @@ def test_mapping_validation_names_the_field() -> None:
         ({}, "mapping.action: required (which topic and field is the action)"),
         ([1], "mapping: expected a table, got list [1]"),
         ({"action": {"topic": "/a"}}, "mapping.action.field: required (the label field, or twist"),
-        ({"action": {"topic": "/a", "feild": "x"}}, "mapping.action.feild: not a known key (expected one of: field, "
-                                                   "fields, labels, max_distance, optional, topic, twist), got string 'x'"),
+        ({"action": {"topic": "/a", "feild": "x"}},
+         "mapping.action.feild: not a known key (expected one of: field, fields, labels, max_distance, optional, "
+         "topic, twist), got string 'x'"),
         ({"action": {"topic": 3, "field": "x"}}, "mapping.action.topic: expected a non-empty string, got integer 3"),
         ({"action": {"topic": "/a", "twist": {"go": [1.0]}}},
          "mapping.action.twist.go: expected a list of 2 numbers (for fields linear.x, angular.z), got list [1.0]"),
@@ -308,9 +309,10 @@ def test_missing_topic(tmp_path: Path) -> None:
 
 def test_missing_field(tmp_path: Path) -> None:
     p = _write(tmp_path, _small_log())
-    with pytest.raises(MissingFieldError, match=r"topic '/ir': field 'rnage' not found in the 'sensor_msgs/msg/Range' "
-                                                r"message at log time 0.010000000 s \(10000000 ns\) \(message 2 of 18 in "
-                                                r"the chunk at byte offset \d+\); its fields"):
+    with pytest.raises(MissingFieldError, match=r"topic '/ir': field 'rnage' not found in the "
+                                                r"'sensor_msgs/msg/Range' message at log time 0.010000000 s "
+                                                r"\(10000000 ns\) \(message 2 of 18 in the chunk at byte offset "
+                                                r"\d+\); its fields"):
         _ingest(p, {**MAP, "continuous": {"ir": {"topic": "/ir", "field": "rnage"}}})
 
 

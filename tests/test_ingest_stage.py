@@ -124,8 +124,9 @@ def _bad_logs() -> dict[str, tuple[bytes, str]]:
         "truncated": (good[: len(good) // 2], "truncated MCAP"),
         "unknown_label": (bad_label, "unknown action label 'jump'"),
         "time_backwards": (backwards, "log time goes backwards"),
-        "undecodable": (log_with("/percept", 7, b'{"symbol": 1'), "topic '/percept': message at log time "
-                                                                   "1.700000000 s (1700000000 ns) (message 17 of 82 in the chunk"),
+        "undecodable": (log_with("/percept", 7, b'{"symbol": 1'),
+                        "topic '/percept': message at log time 1.700000000 s (1700000000 ns) (message 17 of 82 in "
+                        "the chunk"),
         "nan_reading": (log_with("/reward", 4, b'{"reward": NaN}'), "field 'reward' (reward) is nan, not a finite"),
         "inf_reading": (log_with("/reward", 4, b'{"reward": -Infinity}'), "field 'reward' (reward) is -inf"),
         "missing_topic": (no_percept, "topic '/percept' (mapping field 'obs.topic') has no messages"),
@@ -172,5 +173,6 @@ def test_bad_mapping_is_a_param_error(tmp_path: Path) -> None:
     p = run_cli(proj, "run", "ing", "--executor", "serial", check=False)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
     assert "stage 'ingest': parameter 'mapping'" in p.stderr
-    assert "mapping.obs.feild: not a known key (expected one of: " in p.stderr and "got string 'symbol' (got" in p.stderr
+    assert "mapping.obs.feild: not a known key (expected one of: " in p.stderr
+    assert "got string 'symbol' (got" in p.stderr
     assert _ingest_artifacts(proj) == []
