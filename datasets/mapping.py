@@ -23,7 +23,8 @@ types are standard is config only::
     [sources.my_robot.continuous]             # float columns, e.g. "ir_front" in metres
     ir_front = { topic = "/range/front", field = "range" }
 
-Keys (every topic entry takes ``topic`` and ``field``; ``optional = true`` lets the topic be absent):
+Keys (every topic entry takes ``topic`` and ``field``; ``optional = true`` lets the topic be absent;
+the schema is checked by :mod:`statemerge.datasets.mapping_spec`):
 
 ``action`` (required)
     ``field`` a string label (JSON ``null`` = no action, the episode's last step), or an integer
@@ -32,7 +33,9 @@ Keys (every topic entry takes ``topic`` and ``field``; ``optional = true`` lets 
     ``["linear.x", "angular.z"]``): the nearest named command; ``max_distance`` bounds the distance.
 ``control``
     ``{topic = ...}``: one step per message of that topic (default: the action topic), or
-    ``{period_ms = 100}``: steps on a regular grid from the first to the last action message.
+    ``{period_ms = 100}``: steps on a regular grid from the first to the last action message, at
+    most :data:`STEPS_PER_MESSAGE` per logged message of the mapped topics (at least
+    :data:`MIN_STEP_LIMIT`); more is a ``TooManyStepsError`` (a log time far off).
 ``obs``
     one discrete component or a list of them, combined as a mixed-radix number (the first component
     is the least significant digit).  A component is an integer ``field`` (``n`` = its number of
@@ -48,7 +51,9 @@ Keys (every topic entry takes ``topic`` and ``field``; ``optional = true`` lets 
     k; null when there is none.
 ``episode``
     ``{topic}``: each message starts an episode (steps at or after it); ``{per_file = true}``: each
-    file of a folder is an episode (clocks may restart per file).  Absent: one episode.
+    file of a folder is its own run and episode (clocks may restart per file), with ``topic`` too
+    splitting each file further.  Absent: one episode.  Without ``per_file`` the files of a folder
+    are one timeline: files that overlap in time are an ``OverlappingFilesError`` naming both.
 ``truth``
     ``{name = {topic, field}}``: ground-truth columns (``state`` -> int32, others float64) for the
     separate truth artifact; never part of the trace.

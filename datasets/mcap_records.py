@@ -205,6 +205,13 @@ def _parse(op: int, buf: bytes, start: int, length: int) -> McapRecord | None:
         cid, seq, log_time, pub = struct.unpack_from("<HIQQ", buf, start)
         return Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=pub,
                        data=buf[start + 22:start + length])
+    if op == Opcode.MESSAGE_INDEX:  # the commonest record after Message: parsed in one call
+        if length < 6:
+            raise _Overrun(f"a message index record needs at least 6 bytes, this one has {length}")
+        cid, n = struct.unpack_from("<HI", buf, start)
+        if 6 + n > length or n % 16:
+            raise _Overrun(f"its {n} bytes of entries do not fit the record's {length} bytes in 16-byte entries")
+        return MessageIndex(cid, list(struct.iter_unpack("<QQ", buf[start + 6:start + 6 + n])))
     reader = _READERS.get(op)
     if reader is None:
         return None

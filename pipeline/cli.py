@@ -397,10 +397,39 @@ def experiments_cmd(obj: Ctx) -> None:
         click.echo(f"{name:<16} {exp.get('description', '')}")
 
 
+def _add_registry_commands(args: list[str]) -> None:
+    """Add the click commands the registry modules list in ``COMMANDS`` ("module:attr"), e.g.
+    ``pipeline inspect``. Without a readable config: the project's own ``statemerge.registry``."""
+    import importlib
+
+    config = next((a.split("=", 1)[1] for a in args if a.startswith("--config=")), None)
+    if config is None and "--config" in args[:-1]:
+        config = args[args.index("--config") + 1]
+    try:
+        cfg = load_config(config)
+        modules, paths = list(cfg.registry), [str(cfg.root)]
+    except Exception:  # noqa: BLE001 - no or bad config: the command that needs it reports it
+        modules, paths = ["statemerge.registry"], []
+    for p in paths:
+        if p not in sys.path:
+            sys.path.insert(0, p)
+    for name in modules:
+        try:
+            specs = getattr(importlib.import_module(name), "COMMANDS", [])
+            for spec in specs:
+                mod, _, attr = spec.partition(":")
+                cmd = getattr(importlib.import_module(mod), attr)
+                if cmd.name not in cli.commands:
+                    cli.add_command(cmd)
+        except Exception:  # noqa: BLE001 - a broken registry is reported when its stages load
+            continue
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: maps errors to exit statuses, prints one line unless --debug."""
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
+    _add_registry_commands(args)
     try:
         cli.main(args=args, prog_name="pipeline", standalone_mode=False)
     except click.exceptions.Abort:

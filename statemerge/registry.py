@@ -4,7 +4,8 @@ The framework never imports this module by name; ``pipeline.toml`` points at it
 (``[pipeline] registry = ["statemerge.registry"]``), and the CLI imports the
 modules listed there. A user project can list its own registry modules too.
 A module listed in STAGES must define stages with ``@stage``; importing it
-registers them.
+registers them. COMMANDS lists extra ``pipeline`` subcommands as "module:click_command"
+(the CLI adds them; without a pipeline.toml it reads this module's list).
 """
 
 STAGES = [
@@ -21,3 +22,5 @@ STAGES = [
     "statemerge.stages.smtc", "statemerge.stages.bfmm", "statemerge.stages.estimate", "statemerge.stages.oracle",
     "statemerge.stages.baum_welch", "statemerge.stages.sga",
 ]
+
+COMMANDS = ["statemerge.datasets.inspect:inspect_command"]
