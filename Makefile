@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXPERIMENTS ?= $(shell $(BIN)/python -c "import tomllib,glob;print(' '.join(n for f in sorted(glob.glob('experiments/*.toml')) for n in tomllib.load(open(f,'rb')).get('experiments',{}) if not n.startswith('smoke')))" 2>/dev/null)
 
-.PHONY: all install test lint bench clean experiments
+.PHONY: all install test lint bench clean experiments reliability
 
 all: install
 	@for e in $(EXPERIMENTS); do echo "== pipeline run $$e"; $(BIN)/pipeline run $$e || exit $$?; done
@@ -29,6 +29,9 @@ lint: install
 
 bench: install
 	$(BIN)/python -m bench.run_all
+
+reliability: install
+	$(BIN)/python -m bench.reliability.fuzz_ingest
 
 experiments: install
 	@echo $(EXPERIMENTS)

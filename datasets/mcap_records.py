@@ -41,7 +41,7 @@ import os
 import stat
 import struct
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO, NamedTuple
@@ -197,25 +197,32 @@ class _Body:
 _PARSE_ERRORS = (_Overrun, UnicodeDecodeError, ValueError, struct.error, OverflowError)
 
 
-def _parse(op: int, buf: bytes, start: int, length: int) -> McapRecord | None:
-    """The record of opcode ``op`` whose body is ``buf[start:start+length]`` (None: unknown opcode)."""
+def _parse_counted(op: int, buf: bytes, start: int, length: int) -> tuple[McapRecord | None, int]:
+    """(the record of opcode ``op`` whose body is ``buf[start:start+length]``, bytes its fields use);
+    the record is None for an unknown opcode.  Bytes beyond the fields are padding."""
     if op == Opcode.MESSAGE:
         if length < 22:
             raise _Overrun(f"a message record needs at least 22 bytes, this one has {length}")
         cid, seq, log_time, pub = struct.unpack_from("<HIQQ", buf, start)
         return Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=pub,
-                       data=buf[start + 22:start + length])
+                       data=buf[start + 22:start + length]), length
     if op == Opcode.MESSAGE_INDEX:  # the commonest record after Message: parsed in one call
         if length < 6:
             raise _Overrun(f"a message index record needs at least 6 bytes, this one has {length}")
         cid, n = struct.unpack_from("<HI", buf, start)
         if 6 + n > length or n % 16:
             raise _Overrun(f"its {n} bytes of entries do not fit the record's {length} bytes in 16-byte entries")
-        return MessageIndex(cid, list(struct.iter_unpack("<QQ", buf[start + 6:start + 6 + n])))
+        return MessageIndex(cid, list(struct.iter_unpack("<QQ", buf[start + 6:start + 6 + n]))), 6 + n
     reader = _READERS.get(op)
     if reader is None:
-        return None
-    return reader(_Body(buf, start, start + length))
+        return None, length
+    body = _Body(buf, start, start + length)
+    return reader(body), body.count
+
+
+def _parse(op: int, buf: bytes, start: int, length: int) -> McapRecord | None:
+    """The record of opcode ``op`` whose body is ``buf[start:start+length]`` (None: unknown opcode)."""
+    return _parse_counted(op, buf, start, length)[0]
 
 
 # --- opening ----------------------------------------------------------------------------------------
@@ -384,6 +391,7 @@ class Summary:
     """What a file's intact summary section says (read from the end, CRC checked where it has one)."""
 
     start: int
+    verified: bool = False  # the footer holds a summary CRC and it matched
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     chunk_indexes: list[ChunkIndex] = field(default_factory=list)
@@ -410,7 +418,7 @@ def read_summary(f: BinaryIO, size: int) -> Summary | None:
     sec = _read_at(f, start, fpos - start)
     if crc != 0 and zlib.crc32(hdr[:-4], zlib.crc32(sec)) != crc:
         return None
-    s = Summary(start)
+    s = Summary(start, verified=crc != 0)
     p = 0
     while p < len(sec):
         if p + 9 > len(sec):
@@ -559,11 +567,30 @@ class _Walk:
         dmg.messages_lost = (dmg.messages_lost or 0) + n
 
     # the walk -----------------------------------------------------------------------------------
+    def _scan_start(self, pos: int) -> int:
+        """Where to look for the next intact record after framing damage at ``pos``.  When the record
+        before ends at ``pos`` its length may be what is wrong: too long, and padding (or a
+        message's data) hides the records it swallowed -- look from the end of its fields (or the
+        start of the message's data) instead."""
+        if self.last is not None:
+            start, fields_end, end, op = self.last
+            if end == pos:
+                if fields_end < end:
+                    return fields_end
+                if op == Opcode.MESSAGE:
+                    return start + 9 + 22
+        return pos + 1
+
     def blocks(self) -> Iterator[Block]:
         pos = len(MAGIC)
         crc: int | None = zlib.crc32(MAGIC) if self.validate else None
         size = self.size
         self.resume: int | None = None
+        self.last: tuple[int, int, int, int] | None = None  # (start, end of fields, end, opcode) of the last record
+        s = self.summary()
+        # a CRC-checked chunk index tells a chunk whose opcode or length field is damaged (an unknown
+        # opcode would otherwise be skipped silently, as the spec says); an unchecked one is not trusted
+        index = {ci.chunk_start_offset: ci for ci in s.chunk_indexes} if s is not None and s.verified else {}
         while True:
             if pos >= size:
                 yield from self._damage(pos, "truncated", f"truncated MCAP: the file ends at byte offset {size} "
@@ -576,78 +603,115 @@ class _Walk:
                 return
             op, length = struct.unpack("<BQ", hdr)
             end = pos + 9 + length
-            if op == 0 or (end > size and op != Opcode.CHUNK):
+            ci = index.get(pos)
+            if ci is not None and op != Opcode.CHUNK:
+                yield from self._indexed_chunk(pos, op, length, ci)
+            elif op == 0 or (end > size and op != Opcode.CHUNK):
                 if op != 0 and length <= RECORD_LIMIT:
                     yield from self._damage(pos, "truncated", f"truncated MCAP: the {_opname(op)} record at byte "
                                             f"offset {pos} claims {length} bytes but the file ends "
-                                            f"{size - pos - 9} bytes later", scan_from=pos + 1)
+                                            f"{size - pos - 9} bytes later", scan_from=self._scan_start(pos))
                 else:
                     yield from self._damage(pos, "corrupt", f"corrupt MCAP: invalid record at byte offset {pos} "
-                                            f"(opcode 0x{op:02x}, length {length})", scan_from=pos + 1)
-                if self.resume is None:
-                    return
-                pos, crc = self.resume, None
-                continue
-            if end > size:  # a chunk the file cannot hold: cut off (or its length field is wrong)
+                                            f"(opcode 0x{op:02x}, length {length})", scan_from=self._scan_start(pos))
+            elif end > size:  # a chunk the file cannot hold: cut off (or its length field is wrong)
                 yield from self._cut_chunk(pos, length)
-                if self.resume is None:
-                    return
-                pos, crc = self.resume, None
-                continue
-            body = self.read_at(pos + 9, length)
-            if crc is not None and op != Opcode.DATA_END:
-                crc = zlib.crc32(body, zlib.crc32(hdr, crc))
-            try:
-                rec = _parse(op, body, 0, length)
-            except _PARSE_ERRORS as exc:
-                yield from self._damage(pos, "corrupt", f"corrupt MCAP: the {_opname(op)} record at byte offset "
-                                        f"{pos} is malformed: {shorten(str(exc), 120)}", scan_from=pos + 1)
-                if self.resume is None:
-                    return
-                pos, crc = self.resume, None
-                continue
-            typ = type(rec)
-            if typ is Chunk:
-                self.chunks += 1
-                self._pending = None
-                res = _chunk_records(rec, self.validate)  # type: ignore[arg-type]
-                if res.records:
-                    self._note(res.records)
-                    yield Block(pos, res.records, True)
-                if res.problem is not None:
-                    kept = sum(type(r) is Message for r in res.records)
-                    yield from self._damage(pos, "corrupt", f"corrupt MCAP: the chunk at byte offset {pos} cannot "
-                                            f"be read: {res.problem}", salvaged=kept, resume=end)
-                    self._pending = (self.damages[-1], pos, res.cut)
-                    crc = None
-            elif rec is None:
-                pass  # an unknown opcode: skipped, as the MCAP spec requires
             else:
-                if typ is Channel:
-                    self.channels.add(rec.id)  # type: ignore[union-attr]
-                elif typ is Message:
-                    self.messages += 1
-                elif typ is MessageIndex:
-                    self._count_index(rec)  # type: ignore[arg-type]
-                elif typ is DataEnd:
-                    self._pending = None
-                    dc = rec.data_section_crc  # type: ignore[union-attr]
-                    if crc is not None and dc != 0 and dc != crc:
-                        yield Block(pos, [rec])
-                        yield from self._damage(pos, "corrupt", f"corrupt MCAP: the data section's CRC does not "
-                                                f"match (stored 0x{dc:08x}, computed 0x{crc:08x}): a byte before "
-                                                f"offset {pos} changed inside a record that parses",
-                                                resume=end, lost=0, bytes_lost=0)
+                body = self.read_at(pos + 9, length)
+                if crc is not None and op != Opcode.DATA_END:
+                    crc = zlib.crc32(body, zlib.crc32(hdr, crc))
+                try:
+                    rec, used = _parse_counted(op, body, 0, length)
+                except _PARSE_ERRORS as exc:
+                    yield from self._damage(pos, "corrupt", f"corrupt MCAP: the {_opname(op)} record at byte "
+                                            f"offset {pos} is malformed: {shorten(str(exc), 120)}",
+                                            scan_from=self._scan_start(pos))
+                else:
+                    self.last = (pos, pos + 9 + used, end, op)
+                    step = yield from self._record(pos, end, rec, crc)
+                    if step == "done":
+                        return
+                    if step == "next":
                         pos = end
                         continue
-                elif typ is Statistics and not self.damaged:
-                    yield from self._check_statistics(pos, rec)  # type: ignore[arg-type]
-                elif typ is Footer:
-                    yield Block(pos, [rec])
-                    yield from self._footer(pos, end, rec)  # type: ignore[arg-type]
-                    return
+            if self.resume is None:
+                return
+            pos, crc, self.resume = self.resume, None, None
+
+    def _record(self, pos: int, end: int, rec: McapRecord | None,
+                crc: int | None) -> Generator[Block, None, str]:
+        """Yield one parsed top-level record (a chunk's inner records).  Returns "next" (go on after
+        it), "done" (the footer) or "jump" (damage: go on at ``self.resume``, or stop if None)."""
+        typ = type(rec)
+        if typ is Chunk:
+            self.chunks += 1
+            self._pending = None
+            res = _chunk_records(rec, self.validate)  # type: ignore[arg-type]
+            if res.records:
+                self._note(res.records)
+                yield Block(pos, res.records, True)
+            if res.problem is not None:
+                kept = sum(type(r) is Message for r in res.records)
+                yield from self._damage(pos, "corrupt", f"corrupt MCAP: the chunk at byte offset {pos} cannot "
+                                        f"be read: {res.problem}", salvaged=kept, resume=end)
+                self._pending = (self.damages[-1], pos, res.cut)
+            return "next"
+        if rec is None:
+            return "next"  # an unknown opcode: skipped, as the MCAP spec requires
+        if typ is Channel:
+            self.channels.add(rec.id)  # type: ignore[attr-defined]
+        elif typ is Message:
+            self.messages += 1
+        elif typ is MessageIndex:
+            self._count_index(rec)  # type: ignore[arg-type]
+        elif typ is DataEnd:
+            self._pending = None
+            dc = rec.data_section_crc  # type: ignore[attr-defined]
+            if crc is not None and dc != 0 and dc != crc and not self.damaged:
                 yield Block(pos, [rec])
-            pos = end
+                yield from self._damage(pos, "corrupt", f"corrupt MCAP: the data section's CRC does not "
+                                        f"match (stored 0x{dc:08x}, computed 0x{crc:08x}): a byte before "
+                                        f"offset {pos} changed inside a record that parses",
+                                        resume=end, lost=0, bytes_lost=0)
+                return "next"
+        elif typ is Statistics and not self.damaged:
+            yield from self._check_statistics(pos, rec)  # type: ignore[arg-type]
+        elif typ is Footer:
+            tail = self.read_at(end, 8)
+            if tail != MAGIC and end + 8 < self.size:  # not the file's end: a damaged record posing as a footer
+                yield from self._damage(pos, "corrupt", f"corrupt MCAP: a FOOTER record at byte offset {pos} is "
+                                        f"not followed by the closing magic, {self.size - end} bytes before the "
+                                        f"end of the file", scan_from=self._scan_start(pos))
+                return "jump"
+            yield Block(pos, [rec])
+            yield from self._footer(pos, end, rec)  # type: ignore[arg-type]
+            return "done"
+        yield Block(pos, [rec])
+        return "next"
+
+    def _indexed_chunk(self, pos: int, op: int, length: int, ci: ChunkIndex) -> Iterator[Block]:
+        """The chunk index lists a chunk at ``pos`` but the record there is not that chunk (its opcode
+        or length field is damaged): read it as the index says."""
+        yield from self._damage(pos, "corrupt", f"corrupt MCAP: the record at byte offset {pos} has opcode "
+                                f"0x{op:02x} and length {length}, but the chunk index lists a CHUNK of "
+                                f"{ci.chunk_length - 9} bytes there", resume=pos + ci.chunk_length)
+        dmg = self.damages[-1]
+        self._pending = None
+        try:
+            body = self.read_at(pos + 9, ci.chunk_length - 9)
+            rec = _parse(Opcode.CHUNK, body, 0, len(body))
+            res = _chunk_records(rec, self.validate)  # type: ignore[arg-type]
+        except _PARSE_ERRORS:
+            res = _ChunkResult([], "unreadable")
+        if res.problem is None and res.records:
+            self.chunks += 1
+            self._note(res.records)
+            dmg.salvaged_messages = sum(type(r) is Message for r in res.records)
+            dmg.messages_lost = 0
+            dmg.detail += "; read as that chunk, it is intact"
+            yield Block(pos, res.records, True)
+        else:
+            self._pending = (dmg, pos, 0)
 
     def _note(self, recs: list[McapRecord]) -> None:
         for r in recs:

@@ -1,0 +1,1 @@
+"""Reliability suites (``make reliability``): fuzzed ingest, and the other suites of issue 9."""
