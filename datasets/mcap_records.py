@@ -41,6 +41,7 @@ import os
 import stat
 import struct
 import zlib
+from collections import deque
 from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -95,6 +96,9 @@ _READERS: dict[int, Callable[[Any], McapRecord]] = {
     Opcode.SUMMARY_OFFSET: SummaryOffset.read,
 }
 _INNER = (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE)
+_DATA_RECORDS = (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.METADATA, Opcode.HEADER)
+_KNOWN = frozenset(int(op) for op in Opcode)
+_BAD_CHUNK = -1  # _Walk.recent: a chunk whose records could not all be read
 _RESYNC_OPS = np.asarray(sorted(int(op) for op in Opcode if op != Opcode.HEADER), dtype=np.uint8)
 
 
@@ -459,6 +463,7 @@ class _Walk:
         self._summary: Summary | None | bool = False  # False: not read yet
         self._summary_yielded = False
         self._pending: tuple[Damage, int, int] | None = None  # chunk damage awaiting its MessageIndex counts
+        self._no_data_until = 0  # resync: no Message/Schema/Channel record before this offset (a damaged chunk)
 
     # helpers ------------------------------------------------------------------------------------
     def read_at(self, pos: int, n: int) -> bytes:
@@ -553,6 +558,8 @@ class _Walk:
             return self.read_at(end, 8) == MAGIC
         if type(rec) is Message and rec.channel_id not in self.channels:
             return False
+        if pos < self._no_data_until and type(rec) in (Message, Schema, Channel):
+            return False  # the inner records of a damaged chunk: not to be read around its CRC
         if rec is None:
             return False
         nxt = self._parses_at(end)
@@ -568,25 +575,43 @@ class _Walk:
 
     # the walk -----------------------------------------------------------------------------------
     def _scan_start(self, pos: int) -> int:
-        """Where to look for the next intact record after framing damage at ``pos``.  When the record
-        before ends at ``pos`` its length may be what is wrong: too long, and padding (or a
-        message's data) hides the records it swallowed -- look from the end of its fields (or the
-        start of the message's data) instead."""
-        if self.last is not None:
-            start, fields_end, end, op = self.last
-            if end == pos:
-                if fields_end < end:
-                    return fields_end
-                if op == Opcode.MESSAGE:
-                    return start + 9 + 22
-        return pos + 1
+        """Where to look for the next intact record after framing damage at ``pos``.
+
+        The records just before ``pos`` may be what is wrong (bytes deleted or inserted, a length
+        field too long or too short), hiding the next intact record inside them.  Walking back over
+        the records that end where the next begins: after one whose fields end before its length
+        (padding), look from the end of its fields; inside a Message, Schema, Channel, Metadata or
+        Header, from its data; an unknown opcode (skipped, as the spec says) may be garbage itself,
+        so look from inside it and go on back.  Never look inside an intact chunk (its inner
+        records are valid records too) or an attachment (it may hold a whole file); inside a
+        damaged chunk only for records that are not data (see ``_no_data_until``)."""
+        start_at = pos + 1
+        expect = pos
+        for start, fields_end, end, op in reversed(self.recent):
+            if end != expect:
+                break
+            if fields_end < end and op != _BAD_CHUNK:
+                return min(start_at, fields_end)
+            if op in (Opcode.CHUNK, Opcode.ATTACHMENT):
+                return min(start_at, end)
+            if op == _BAD_CHUNK:
+                self._no_data_until = max(self._no_data_until, end)
+                return start + 1
+            if op in _DATA_RECORDS:
+                return start + 9
+            start_at = start + 1
+            if op in _KNOWN:
+                break
+            expect = start  # an unknown opcode: the record before it may be the damaged one
+        return start_at
 
     def blocks(self) -> Iterator[Block]:
         pos = len(MAGIC)
         crc: int | None = zlib.crc32(MAGIC) if self.validate else None
         size = self.size
         self.resume: int | None = None
-        self.last: tuple[int, int, int, int] | None = None  # (start, end of fields, end, opcode) of the last record
+        # (start, end of fields, end, opcode) of the last few records read, for _scan_start
+        self.recent: deque[tuple[int, int, int, int]] = deque(maxlen=4)
         s = self.summary()
         # a CRC-checked chunk index tells a chunk whose opcode or length field is damaged (an unknown
         # opcode would otherwise be skipped silently, as the spec says); an unchecked one is not trusted
@@ -627,7 +652,7 @@ class _Walk:
                                             f"offset {pos} is malformed: {shorten(str(exc), 120)}",
                                             scan_from=self._scan_start(pos))
                 else:
-                    self.last = (pos, pos + 9 + used, end, op)
+                    self.recent.append((pos, pos + 9 + used, end, op))
                     step = yield from self._record(pos, end, rec, crc)
                     if step == "done":
                         return
@@ -655,6 +680,7 @@ class _Walk:
                 yield from self._damage(pos, "corrupt", f"corrupt MCAP: the chunk at byte offset {pos} cannot "
                                         f"be read: {res.problem}", salvaged=kept, resume=end)
                 self._pending = (self.damages[-1], pos, res.cut)
+                self.recent[-1] = (pos, end, end, _BAD_CHUNK)
             return "next"
         if rec is None:
             return "next"  # an unknown opcode: skipped, as the MCAP spec requires

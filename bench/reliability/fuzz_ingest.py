@@ -12,6 +12,7 @@ and are generated deterministically from ``(kind, index)``:
 ``truncate_boundary``  a valid file cut at every record boundary (top-level and inside chunks)
 ``truncate_inside``    cut inside records (every byte offset of the smallest logs, random elsewhere)
 ``bitflip``            1-3 flipped bits anywhere
+``splice``             1-64 bytes inserted, deleted or zeroed at one place (everything after shifts)
 ``huge_length``        a record, inner-record, string or size field set to a huge value
 ``wrong_schema``       valid MCAP with wrong schemas or encodings (CDR bytes in a JSON channel, a
                        ROS 2 schema of another type, a garbage ros2msg / protobuf schema, an unknown
@@ -32,10 +33,10 @@ Each case is read four ways: the record stream (``iter_blocks``) strict and reco
   nothing protects);
 * recover record stream, truncations: exactly the messages of the records complete before the cut,
   then a prefix of the cut chunk's messages (for an uncompressed chunk exactly its complete ones);
-* recover record stream, flips and huge lengths: every message of every record the damage did not
-  touch, in order (``exact``), plus at most the damaged records' own messages (unchanged ones only
-  from a CRC-protected chunk); messages missing from intact records are a failure unless the
-  damage report counts them (``reported_loss``);
+* recover record stream, flips, splices and huge lengths: every message of every record the damage
+  did not touch, in order (``exact``), plus at most the damaged records' own messages (unchanged
+  ones only from a CRC-protected chunk; ``changed_unprotected`` when one changed where no CRC
+  covers it); a message of an untouched record missing is a failure;
 * recover ingest on a stream that kept every message must give the intact log's trace;
 * wrong / out-of-order / oversize cases expect the clear error (a named few may be ok);
 * no hangs: each case runs in a worker process and is killed after ``TIMEOUT_S``;
@@ -70,10 +71,11 @@ OUT = Path(__file__).resolve().parent / "out" / "fuzz_ingest.json"
 MEMORY_LIMIT_MB = 1024
 TIMEOUT_S = 20.0
 MAX_ERROR_CHARS = 1000
-KINDS = ("random_bytes", "truncate_boundary", "truncate_inside", "bitflip", "huge_length", "wrong_schema",
+KINDS = ("random_bytes", "truncate_boundary", "truncate_inside", "bitflip", "splice", "huge_length", "wrong_schema",
          "out_of_order", "oversize")
-# cases per kind for the full run (truncate_boundary enumerates every boundary instead)
-FULL = {"random_bytes": 1000, "truncate_inside": 3000, "bitflip": 3000, "huge_length": 1200,
+# cases per kind for the full run (truncate_boundary enumerates every boundary; truncate_inside every
+# byte offset of the two smallest logs, plus 1000 random cuts of any)
+FULL = {"random_bytes": 1000, "truncate_inside": -1000, "bitflip": 3000, "splice": 1000, "huge_length": 1200,
         "wrong_schema": 600, "out_of_order": 300, "oversize": 300}
 
 
@@ -278,6 +280,12 @@ def _boundaries(b: Base) -> list[int]:
     return sorted(x for x in out if 0 < x < len(b.data))
 
 
+def _every_offset() -> list[tuple[int, int]]:
+    bs = bases()
+    small = sorted(range(len(bs)), key=lambda k: len(bs[k].data))[:2]
+    return [(bi, c) for bi in small for c in range(1, len(bs[bi].data))]
+
+
 def boundary_cases() -> list[tuple[int, int]]:
     """(base index, cut) for every record boundary of every base."""
     return [(bi, c) for bi, b in enumerate(bases()) for c in _boundaries(b)]
@@ -293,8 +301,7 @@ def make_case(kind: str, i: int) -> Case:
         return Case(kind, i, b.data[:cut], b, b.mapping, cut=cut, label=f"{b.name}@{cut}")
     if kind == "truncate_inside":
         # every byte offset of the two smallest logs first, then random offsets of any
-        small = sorted(range(len(bs)), key=lambda k: len(bs[k].data))[:2]
-        offsets = [(bi, c) for bi in small for c in range(1, len(bs[bi].data))]
+        offsets = _every_offset()
         if i < len(offsets):
             bi, cut = offsets[i]
         else:
@@ -311,6 +318,20 @@ def make_case(kind: str, i: int) -> Case:
             d[o] ^= 1 << rng.randrange(8)
             touched.append(o)
         return Case(kind, i, bytes(d), b, b.mapping, touched=touched, label=f"{b.name}:{touched}")
+    if kind == "splice":
+        b = bs[i % len(bs)]
+        o = rng.randrange(8, len(b.data))
+        k = rng.choice((1, 2, 8, 9, 17, 64))
+        how = rng.randrange(3)
+        if how == 0:
+            data = b.data[:o] + bytes(rng.getrandbits(8) for _ in range(k)) + b.data[o:]
+        elif how == 1:
+            data = b.data[:o] + b.data[o + k:]
+        else:
+            data = b.data[:o] + bytes(min(k, len(b.data) - o)) + b.data[o + k:]
+        touched = list(range(o, min(o + k, len(b.data)))) if how else [o]
+        return Case(kind, i, data, b, b.mapping, touched=touched,
+                    label=f"{b.name}:{('insert', 'delete', 'zero')[how]} {k} at {o}")
     if kind == "huge_length":
         return _huge_length(i, rng)
     if kind == "random_bytes":
@@ -590,51 +611,34 @@ def _stream(path: Path, recover: bool) -> tuple[list[tuple[int, int, bytes]] | N
 
 
 def _align(kept: list[tuple[int, int, bytes]], b: Base, damaged: set[int], strict: bool) -> str:
-    """Check kept messages against the base: intact records exactly, damaged ones only their own
-    messages.  Returns "exact" / "changed_unprotected" / "lost:N" (intact messages missing).
+    """Check kept messages against the base: the messages of intact records, in order and unchanged;
+    anything else only from the damaged records.  Returns "exact", "changed_unprotected" or
+    "lost:N" (N messages of intact records missing).
 
-    Consecutive damaged records form one span: the kept messages up to the next intact record's
-    first message must number at most the span's messages (+1 per record: a shortened message
-    can be followed by its own tail read as one more), and a message that is not an original is
-    allowed only when some record of the span has no CRC."""
+    Extras (kept messages that are not the next intact ones) may number at most the damaged
+    records' messages (+1 per record: a shortened record's tail can read as one more), and a
+    changed message is allowed only when some damaged record has no CRC."""
     ref = b.messages
-    recs = [r for r in b.records if r.msgs or r.start in damaged]
-    groups: list[tuple[bool, list[Rec]]] = []
-    for r in recs:
-        bad = r.start in damaged
-        if groups and groups[-1][0] and bad:
-            groups[-1][1].append(r)
+    intact = [k for r in b.records if r.start not in damaged for k in r.msgs]
+    where = {ref[k]: n for n, k in enumerate(intact)}
+    bad_recs = [r for r in b.records if r.start in damaged]
+    bad_msgs = {ref[k] for r in bad_recs for k in r.msgs}
+    j = 0
+    extras: list[tuple[int, int, bytes]] = []
+    for m in kept:
+        n = where.get(m)
+        if n is not None and n >= j:
+            j = n + 1  # intact messages between were lost (counted below)
         else:
-            groups.append((bad, [r]))
-    pos = 0
-    changed = False
-    lost = 0
-    for gi, (bad, rs) in enumerate(groups):
-        mine = [ref[k] for r in rs for k in r.msgs]
-        if not bad:
-            if kept[pos:pos + len(mine)] == mine:
-                pos += len(mine)
-                continue
-            for m in mine:  # intact messages missing: count them, keep aligning
-                if pos < len(kept) and kept[pos] == m:
-                    pos += 1
-                else:
-                    lost += 1
-            continue
-        nxt = next((ref[r2.msgs[0]] for _b, rs2 in groups[gi + 1:] for r2 in rs2 if not _b and r2.msgs), None)
-        taken = []
-        while pos < len(kept) and kept[pos] != nxt:
-            taken.append(kept[pos])
-            pos += 1
-        if len(taken) > len(mine) + len(rs):
-            raise Failure(f"{len(taken)} messages kept from damaged records that held {len(mine)}")
-        if any(m not in mine for m in taken):
-            if all(r.protected for r in rs):
-                raise Failure(f"a changed message kept from CRC-protected chunks at byte offsets "
-                              f"{[r.start for r in rs]}")
-            changed = True
-    if pos != len(kept):
-        raise Failure(f"{len(kept) - pos} extra messages beyond the original log")
+            extras.append(m)
+    matched = len(kept) - len(extras)
+    if len(extras) > len(bad_msgs) + len(bad_recs):
+        raise Failure(f"{len(extras)} messages kept beyond the intact records' (the damaged records held "
+                      f"{len(bad_msgs)})")
+    changed = [m for m in extras if m not in bad_msgs]
+    if changed and all(r.protected for r in bad_recs):
+        raise Failure(f"a changed message kept from CRC-protected chunks at byte offsets {[r.start for r in bad_recs]}")
+    lost = len(intact) - matched
     if lost:
         return f"lost:{lost}"
     return "changed_unprotected" if changed else "exact"
@@ -730,7 +734,7 @@ def _run(case: Case, workdir: Path, outcomes: list[str]) -> None:
         if case.kind in ("truncate_boundary", "truncate_inside") and b is not None:
             if strict == "ok" and case.cut is not None and case.cut < len(b.data):
                 raise Failure(f"strict read accepted a file cut at byte {case.cut} of {len(b.data)}")
-        elif case.kind in ("bitflip", "huge_length") and b is not None and strict == "ok":
+        elif case.kind in ("bitflip", "splice", "huge_length") and b is not None and strict == "ok":
             assert kept is not None
             how = _align(kept, b, _damaged_records(b, case.touched), strict=True)
             if how.startswith("lost"):
@@ -739,22 +743,21 @@ def _run(case: Case, workdir: Path, outcomes: list[str]) -> None:
         outcomes.append(f"strict:{strict}")
         kept, damages, rec = _stream(path, recover=True)
         if rec == "ok" and b is not None and case.kind in ("truncate_boundary", "truncate_inside", "bitflip",
-                                                           "huge_length"):
+                                                           "splice", "huge_length"):
             assert kept is not None
             if case.cut is not None:
                 rec = _check_truncation(kept, b, case.cut)
             else:
                 rec = _align(kept, b, _damaged_records(b, case.touched), strict=False)
                 if rec.startswith("lost"):
-                    n = int(rec[5:])
-                    counted = [d.messages_lost for d in damages]
-                    if None not in counted and sum(c or 0 for c in counted) < n:
-                        raise Failure(f"recover lost {n} messages of intact records and reported {sum(counted)}")
-                    rec = "reported_loss"
+                    raise Failure(f"recover lost {rec[5:]} messages of records the damage did not touch "
+                                  f"(damage report: {[(d.offset, d.messages_lost) for d in damages]})")
             if kept == b.messages:
                 res, how = _ingest(path, mapping, True)
                 ref = _reference_trace(b.name)
-                if how == "ok" and not res.trace.equals(ref):
+                # (messages whose Channel record was lost with the damage are reported as lost)
+                unharmed = how == "ok" and all(d["messages_lost"] == 0 for d in res.report["lost"])
+                if unharmed and not res.trace.equals(ref):
                     raise Failure("recover kept every message but the trace differs from the intact log's")
         outcomes.append(f"recover:{rec}")
     _, strict_i = _ingest(path, mapping, False)
@@ -777,6 +780,8 @@ def case_list(per_kind: dict[str, int] | None = None) -> list[tuple[str, int]]:
             n = per_kind.get(kind, 0)
         elif kind == "truncate_boundary":
             n = len(boundary_cases())
+        elif kind == "truncate_inside":
+            n = len(_every_offset()) - FULL[kind]
         else:
             n = FULL[kind]
         out += [(kind, i) for i in range(n)]
@@ -910,8 +915,8 @@ NOTES = [
     "strict:ok_undetectable: a message changed in a record no CRC covers (a top-level message, a chunk "
     "written without CRC) -- no reader can see that.",
     "recover:exact: every message of every undamaged record kept, in order, and nothing else changed; "
-    "recover:changed_unprotected: the same, plus a changed message from a record no CRC covers; "
-    "recover:reported_loss: intact messages lost, all counted in the damage report.",
+    "recover:changed_unprotected: the same, plus a changed message from a record no CRC covers "
+    "(a message of an undamaged record lost is a failure).",
     f"Memory: each worker runs under RLIMIT_AS = {MEMORY_LIMIT_MB} MB (address space; the imports take about "
     "300 MB of it); peak_rss_mb is the largest peak RSS of any worker, imports included.",
     f"Hangs: a case with no answer within {TIMEOUT_S:g} s is killed and counted as a failure.",
