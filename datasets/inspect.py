@@ -201,7 +201,8 @@ def inspect_log(path: str | Path, samples: int = 100) -> dict[str, Any]:
         spans: dict[str, list[int]] = {}  # topic -> [first, last] log time in this file
         try:
             for blk in iter_blocks(f, recover=True, damages=damages):
-                for rec in blk.records:
+                records: list[Any] = blk.records
+                for rec in records:
                     typ = type(rec)
                     if typ is Message:
                         n_msgs += 1
@@ -237,11 +238,12 @@ def inspect_log(path: str | Path, samples: int = 100) -> dict[str, Any]:
                         schemas.setdefault(rec.id, rec)
                     elif typ is Channel and rec.id not in chans:
                         schema = schemas.get(rec.schema_id)
-                        tp = topics.get(rec.topic)
-                        if tp is None:
-                            tp = topics[rec.topic] = _Topic(rec.topic, rec.message_encoding,
+                        known = topics.get(rec.topic)
+                        if known is None:
+                            known = topics[rec.topic] = _Topic(rec.topic, rec.message_encoding,
                                                             schema.name if schema else "",
                                                             schema.encoding if schema else "")
+                        tp = known
                         tp.files.add(f.name)
                         try:
                             dec = decoder_for(factories, rec.message_encoding, schema)
@@ -399,12 +401,12 @@ def mapping_skeleton(info: dict[str, Any], name: str = "my_robot") -> str:
                            ""]
             elif d["type"] == "int" and not obs and (f == "symbol" or re.search(r"percept|obs|bump", top)):
                 hi = d.get("max")
-                seen = f"   # values seen {int(d['min'])}..{int(hi)}" if isinstance(hi, int | float) else ""
+                span = f"   # values seen {int(d['min'])}..{int(hi)}" if isinstance(hi, int | float) else ""
                 obs = [f"[{S}.obs]", f"# {_info(t)}: an integer symbol", f"topic = {_toml(top)}",
-                       f"field = {_toml(f)}{seen}",
+                       f"field = {_toml(f)}{span}",
                        "# n = N   # its number of values: needed when components are combined", ""]
             elif d["type"] == "str" and not obs:
-                seen_s = [x for x in d.get("distinct", []) if isinstance(x, str)]
+                seen_s: list[str] = [x for x in d.get("distinct", []) if isinstance(x, str)]
                 obs = [f"[{S}.obs]", f"# {_info(t)}: a string symbol", f"topic = {_toml(top)}",
                        f"field = {_toml(f)}", f"symbols = {_toml(sorted(seen_s))}   # seen in the first samples", ""]
             elif d["type"] == "float":

@@ -136,6 +136,12 @@ class _Ctx:
     def __init__(self, source: McapSource, data: dict[str, TopicData], counts: dict[str, int]) -> None:
         self.source, self.data, self.counts = source, data, counts
 
+    def need(self, topic: str, path: str) -> TopicData:
+        """The topic's data; a MissingTopicError (listing the topics present) when it has none."""
+        td = self.topic(topic, path)
+        assert td is not None
+        return td
+
     def topic(self, topic: str, path: str, optional: bool = False) -> TopicData | None:
         td = self.data.get(topic)
         if td is None:
@@ -383,11 +389,11 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
     data, counts, damages = collect_topics(source, want, recover=recover, per_file=per_file)
     ctx = _Ctx(source, data, counts)
     a = m["action"]
-    atd = ctx.topic(a["topic"], "action.topic")
+    atd = ctx.need(a["topic"], "action.topic")
 
     # control steps -----------------------------------------------------------------------------
     if "topic" in m["control"]:
-        ctd = ctx.topic(m["control"]["topic"], "control.topic")
+        ctd = ctx.need(m["control"]["topic"], "control.topic")
         cseg = _segments(m, ctd)
         order = np.lexsort((ctd.t_ns, cseg))  # stable: by segment, then time
         steps_t = ctd.t_ns[order]
@@ -438,16 +444,17 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
         mult = 1
         for i, c in enumerate(m["obs"]):
             path = f"obs[{i}]" if len(m["obs"]) > 1 else "obs"
-            td = ctx.topic(c["topic"], f"{path}.topic")
+            td = ctx.need(c["topic"], f"{path}.topic")
             sym = _component_values(ctx, c, td, path)
             obs += mult * sym[aligned(td, path)]
             mult *= c.get("n", 1)
     cont: dict[str, np.ndarray] = {}
     for name, e in m["continuous"].items():
         path = f"continuous.{name}"
-        td = ctx.topic(e["topic"], f"{path}.topic", e["optional"])
-        if td is None:
+        ctd_opt = ctx.topic(e["topic"], f"{path}.topic", e["optional"])
+        if ctd_opt is None:
             continue
+        td = ctd_opt
         if "clip" in e:
             arr = _floats(ctx, td, e["field"], path, finite=False)
             if np.isnan(arr).any():
@@ -501,9 +508,10 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
         tcols: dict[str, pa.Array] = {"episode": cols["episode"], "step": cols["step"], "t_ns": cols["t_ns"]}
         for name, e in m["truth"].items():
             path = f"truth.{name}"
-            td = ctx.topic(e["topic"], f"{path}.topic", e["optional"])
-            if td is None:
+            ttd = ctx.topic(e["topic"], f"{path}.topic", e["optional"])
+            if ttd is None:
                 continue
+            td = ttd
             if name == "state":
                 v = _ints(ctx, td, e["field"], path, -(2**31), 2**31 - 1, "state")[aligned(td, path)]
                 tcols["state"] = pa.array(v.astype(np.int32))

@@ -413,7 +413,8 @@ def _collect_file(path: Path, fi: int, wanted: dict[str, list[str]], acc: dict[s
     for blk in iter_blocks(path, recover=recover, damages=damages):
         off = blk.offset
         j = 0
-        for rec in blk.records:
+        records: list[Any] = blk.records  # dispatched on type(rec) below: one cast per block, not per record
+        for rec in records:
             typ = type(rec)
             if typ is Message:
                 kept += 1
@@ -567,7 +568,8 @@ def iter_decoded(path: str | Path, topics: Iterable[str] | None = None,
     schemas: dict[int, Schema] = {}
     decs: dict[int, tuple[str, Callable[[bytes], Any]]] = {}
     want = None if topics is None else set(topics)
-    for _off, rec in iter_records(path, recover=recover):
+    for _off, record in iter_records(path, recover=recover):
+        rec: Any = record
         if type(rec) is Schema:
             schemas[rec.id] = rec
         elif type(rec) is Channel and rec.id not in decs:

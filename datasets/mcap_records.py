@@ -463,6 +463,7 @@ class _Walk:
         self._summary: Summary | None | bool = False  # False: not read yet
         self._summary_yielded = False
         self._pending: tuple[Damage, int, int] | None = None  # chunk damage awaiting its MessageIndex counts
+        self.resume: int | None = None  # where _damage says reading goes on (None: nothing intact follows)
         self._no_data_until = 0  # resync: no Message/Schema/Channel record before this offset (a damaged chunk)
 
     # helpers ------------------------------------------------------------------------------------
@@ -609,7 +610,6 @@ class _Walk:
         pos = len(MAGIC)
         crc: int | None = zlib.crc32(MAGIC) if self.validate else None
         size = self.size
-        self.resume: int | None = None
         # (start, end of fields, end, opcode) of the last few records read, for _scan_start
         self.recent: deque[tuple[int, int, int, int]] = deque(maxlen=4)
         s = self.summary()

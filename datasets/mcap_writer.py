@@ -242,8 +242,9 @@ def discrete_trace_mcap(episode: Sequence[int], t_ns: Sequence[int], action: Seq
         w.write(PERCEPT_TOPIC, tp, p)
         if state is not None:
             w.write(TRUTH_TOPIC, t, {"state": int(state[k])})
-        if reward is not None and reward[k] is not None:
-            w.write(REWARD_TOPIC, t, {"reward": float(reward[k])})
+        r = reward[k] if reward is not None else None
+        if r is not None:
+            w.write(REWARD_TOPIC, t, {"reward": float(r)})
         w.write(ACTION_TOPIC, t, {"label": action[k]})
     return w.finish()
 

@@ -262,3 +262,40 @@ def test_channel_records_seen(tmp_path: Path) -> None:
     p.write_bytes(_log("lz4"))
     topics = {r.topic for _, r in iter_records(p) if type(r) is Channel}
     assert topics == {"/range", "/action"}
+
+
+def test_chunk_with_damaged_opcode_is_found_through_the_chunk_index(tmp_path: Path) -> None:
+    """An unknown opcode is skipped (as the spec says), so a chunk whose opcode byte flipped to one
+    would vanish silently; the CRC-checked chunk index says a chunk is there."""
+    data = bytearray(_log("zstd", chunk_size=400))
+    p = _write_tmp(tmp_path, bytes(data), "ok.mcap")
+    all_msgs = _messages(p)
+    off = [o for o, is_chunk in iter_blocks_offsets(data, tmp_path) if is_chunk][1]
+    data[off] = 0x16  # CHUNK (0x06) with one bit flipped: an unknown opcode
+    p = _write_tmp(tmp_path, bytes(data), "flipped.mcap")
+    with pytest.raises(CorruptMcapError, match=f"the record at byte offset {off} has opcode 0x16 .* the chunk index "
+                                               f"lists a CHUNK"):
+        list(iter_records(p))
+    damages: list = []
+    assert _messages_with(p, damages) == all_msgs
+    (d,) = damages
+    assert d.offset == off and d.messages_lost == 0 and "read as that chunk, it is intact" in d.detail
+
+
+def test_deleted_bytes_resync_walks_back_into_the_shortened_record(tmp_path: Path) -> None:
+    """Bytes deleted inside the Header shift everything after it: the Header's length now runs
+    into the first chunk, and reading resumes at that chunk (found from inside the Header)."""
+    data = _log("zstd", chunk_size=400)
+    p = _write_tmp(tmp_path, data, "ok.mcap")
+    all_msgs = _messages(p)
+    first_chunk = [o for o, is_chunk in iter_blocks_offsets(data, tmp_path) if is_chunk][0]
+    cut = first_chunk - 3  # inside the Header's library string
+    p = _write_tmp(tmp_path, data[:cut] + data[cut + 1:], "shifted.mcap")
+    damages: list = []
+    assert _messages_with(p, damages) == all_msgs
+    assert damages[0].resumed_at == first_chunk - 1 and damages[0].messages_lost in (0, None)
+
+
+def _messages_with(path: Path, damages: list) -> list[tuple[int, int, bytes]]:
+    return [(r.channel_id, r.log_time, r.data) for _, r in iter_records(path, recover=True, damages=damages)
+            if type(r) is Message]

@@ -68,6 +68,7 @@ from pathlib import Path
 from typing import Any
 
 OUT = Path(__file__).resolve().parent / "out" / "fuzz_ingest.json"
+MAGIC = b"\x89MCAP0\r\n"
 MEMORY_LIMIT_MB = 1024
 TIMEOUT_S = 20.0
 MAX_ERROR_CHARS = 1000
@@ -337,8 +338,6 @@ def make_case(kind: str, i: int) -> Case:
     if kind == "random_bytes":
         n = rng.choice((0, 1, 7, 8, 9, 17, 64, 512, 4096))
         body = bytes(rng.getrandbits(8) for _ in range(n))
-        from statemerge.datasets.mcap_records import MAGIC
-
         form = rng.randrange(3)
         data = body if form == 0 else MAGIC + body if form == 1 else bs[0].data[:bs[0].records[0].end] + body
         return Case(kind, i, data, None, DISCRETE, label=f"form{form}/{n}")
@@ -468,7 +467,8 @@ def _rewrite(data: bytes, edit: Callable[[list[Any]], list[Any]]) -> bytes:
     from mcap.writer import Writer
 
     seen: set[tuple[type, int]] = set()
-    recs = []
+    recs: list[Any] = []
+    r: Any
     for r in StreamReader(io.BytesIO(data)).records:  # schemas and channels once (the summary repeats them)
         if type(r) is Message:
             recs.append(r)
@@ -496,12 +496,12 @@ def _out_of_order(i: int, rng: random.Random) -> Case:
     variant = i % 3
     b = bases()[0]
     if variant == 0:  # two log times swapped on a mapped topic
-        def edit(recs: list[Any]) -> list[Any]:
+        def swap(recs: list[Any]) -> list[Any]:
             msgs = [r for r in recs if type(r) is Message and r.channel_id == 3]  # /action
             a, c = sorted(rng.sample(range(len(msgs)), 2))
             msgs[a].log_time, msgs[c].log_time = msgs[c].log_time, msgs[a].log_time
             return recs
-        return Case("out_of_order", i, _rewrite(b.data, edit), None, DISCRETE, expect_error=True, label="swap")
+        return Case("out_of_order", i, _rewrite(b.data, swap), None, DISCRETE, expect_error=True, label="swap")
     if variant == 1:  # a folder of two runs whose clocks overlap
         shift = rng.randrange(0, 23) * 10**8  # the first file spans 2.3 s: every shift overlaps it
         other = _rewrite(b.data, lambda recs: [_shift(r, shift) for r in recs])
@@ -602,9 +602,10 @@ def _stream(path: Path, recover: bool) -> tuple[list[tuple[int, int, bytes]] | N
 
     damages: list[Any] = []
     try:
+        # blk[1]: the block's records (a plain tuple before Block existed: the suite also runs on old code)
         msgs = [(r.channel_id, r.log_time, bytes(r.data)) for blk in iter_blocks(path, recover=recover,
                                                                                   damages=damages)
-                for r in blk.records if type(r) is Message]
+                for r in blk[1] if type(r) is Message]
     except Exception as exc:  # noqa: BLE001 - classified: the family, or a failure
         return None, damages, _classify(exc)
     return msgs, damages, "ok"
@@ -839,26 +840,27 @@ class _Pool:
         todo = list(reversed(cases))
         busy: dict[int, tuple[tuple[str, int], float]] = {}
         t0 = time.time()
+        shown = 0
         while todo or busy:
             for k in range(self.n):
                 if k not in busy and todo:
-                    p = self.procs[k] or self._start(k)
+                    proc = self.procs[k] or self._start(k)
                     case = todo.pop()
-                    assert p.stdin is not None
-                    p.stdin.write(f"{case[0]} {case[1]}\n")
-                    p.stdin.flush()
+                    assert proc.stdin is not None
+                    proc.stdin.write(f"{case[0]} {case[1]}\n")
+                    proc.stdin.flush()
                     busy[k] = (case, time.time())
             fds = {self.procs[k].stdout.fileno(): k for k in busy}  # type: ignore[union-attr]
             ready, _, _ = select.select(list(fds), [], [], 0.5)
             for fd in ready:
                 k = fds[fd]
-                p = self.procs[k]
-                assert p is not None and p.stdout is not None
-                line = p.stdout.readline()
+                answering = self.procs[k]
+                assert answering is not None and answering.stdout is not None
+                line = answering.stdout.readline()
                 (kind, i), _ = busy.pop(k)
                 if not line:  # the worker died (a crash, or killed by the OS)
                     results.append({"kind": kind, "case": i, "outcomes": [],
-                                    "failure": f"worker died (exit {p.wait()})"})
+                                    "failure": f"worker died (exit {answering.wait()})"})
                     self.procs[k] = None
                     self.restarts += 1
                     continue
@@ -868,22 +870,23 @@ class _Pool:
             now = time.time()
             for k, ((kind, i), started) in list(busy.items()):
                 if now - started > TIMEOUT_S:
-                    p = self.procs[k]
-                    assert p is not None
-                    p.kill()
-                    p.wait()
+                    stuck = self.procs[k]
+                    assert stuck is not None
+                    stuck.kill()
+                    stuck.wait()
                     self.procs[k] = None
                     self.restarts += 1
                     busy.pop(k)
                     results.append({"kind": kind, "case": i, "outcomes": [],
                                     "failure": f"hang: no answer within {TIMEOUT_S:g} s"})
-            if progress and len(results) % 1000 < self.n and results:
+            if progress and len(results) >= shown + 1000:
+                shown = len(results) // 1000 * 1000
                 print(f"  {len(results)}/{len(cases)} cases, {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
-        for p in self.procs:
-            if p is not None:
-                assert p.stdin is not None
-                p.stdin.close()
-                p.wait()
+        for done in self.procs:
+            if done is not None:
+                assert done.stdin is not None
+                done.stdin.close()
+                done.wait()
         return results
 
 
