@@ -49,6 +49,16 @@ Keys (every topic entry takes ``topic`` and ``field``; ``optional = true`` lets 
 ``episode``
     ``{topic}``: each message starts an episode (steps at or after it); ``{per_file = true}``: each
     file of a folder is an episode (clocks may restart per file).  Absent: one episode.
+``frames``
+    ``{name = {topic, fields = {prefix = field, ...}, per_step = F}}``: several messages per control
+    step as float64 columns ``<prefix>_00 .. <prefix>_<F-1>`` (e.g. 20 camera frames of a revolution
+    -> ``dx_00..dx_19``, ``dy_00..dy_19``) plus ``<name>_frames``, the number of frames the step
+    received.  ``window = "before"`` (default) takes the frames logged in (t_{k-1}, t_k] (what was
+    perceived before the step's action; the first step takes everything up to t_0), ``"after"``
+    those in [t_k, t_{k+1}).  Slots hold the frames in time order.  Fewer than F frames:
+    ``missing = "nan"`` (default) leaves NaN in the last slots, ``"error"`` stops; more than F:
+    ``extra = "last"`` (default) keeps the F most recent, ``"first"`` the F earliest, ``"error"``
+    stops.  Either case is counted in the ingest report and warned about; NaN readings are an error.
 ``truth``
     ``{name = {topic, field}}``: ground-truth columns (``state`` -> int32, others float64) for the
     separate truth artifact; never part of the trace.
@@ -205,7 +215,7 @@ def _component(v: Any, path: str) -> dict[str, Any]:
 def validate_mapping(mapping: Any) -> dict[str, Any]:
     """Check a mapping and return its normalised form; raises MappingError naming the bad field."""
     m = _need_dict(mapping, "<mapping>")
-    _keys(m, "", {"action", "control", "obs", "continuous", "reward", "episode", "truth", "description"})
+    _keys(m, "", {"action", "control", "obs", "continuous", "reward", "episode", "truth", "description", "frames"})
     if "action" not in m:
         raise _err("action", "is required (which topic and field is the action)")
     a = _need_dict(m["action"], "action")
@@ -295,6 +305,7 @@ def validate_mapping(mapping: Any) -> dict[str, Any]:
         if not _NAME.match(name) or name in {"episode", "step", "t_ns"}:
             raise _err(path, "is not a usable column name")
         out["truth"][name] = _topic_entry(e, path)
+    out["frames"] = _frames_entries(m.get("frames", {}), out)
     return out
 
 
@@ -341,6 +352,8 @@ def _wanted(m: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, list[str
         add(ep["topic"], [ep["field"]] if ep.get("field") else [], "episode")
     for name, e in m["truth"].items():
         add(e["topic"], [e["field"]], f"truth.{name}")
+    for name, e in (m.get("frames") or {}).items():
+        add(e["topic"], list(e["fields"].values()), f"frames.{name}")
     return want, roles
 
 
@@ -627,6 +640,8 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
         else:
             vals = _floats(ctx, td, e["field"], path)
         cont[name] = vals[aligned(td, path)] * e["scale"]
+    frames_report: dict[str, Any] = {}
+    cont.update(_frame_columns(ctx, m, steps_t, steps_seg, frames_report))
 
     # reward: sum over [t_k, t_{k+1}) within the segment --------------------------------------
     reward = np.full(n, np.nan)
@@ -704,5 +719,121 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
         "action_labels": labels,
         "reward_messages_before_first_step": reward_dropped,
         "lost": [d.as_dict() for d in damages],
+        "frames": frames_report,
     }
     return IngestResult(trace, truth, report)
+
+
+# --- frames: several messages per control step as columns (e.g. camera frames of a revolution) ---
+
+_FRAMES_KEYS = {"topic", "fields", "per_step", "window", "missing", "extra", "optional"}
+
+
+def _frames_entries(v: Any, out: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Validate the ``frames`` section (see the module docstring); column names must not collide."""
+    frames = _need_dict(v, "frames")
+    taken = set(out["continuous"])
+    res: dict[str, dict[str, Any]] = {}
+    for name, e in frames.items():
+        path = f"frames.{name}"
+        if not _NAME.match(name) or name in _RESERVED:
+            raise _err(path, f"is not a usable name (reserved: {sorted(_RESERVED)})")
+        d = _need_dict(e, path)
+        _keys(d, path, _FRAMES_KEYS)
+        ent: dict[str, Any] = {"topic": _str(d, "topic", path), "optional": _bool(d, "optional", path)}
+        fields = _need_dict(d.get("fields"), f"{path}.fields")
+        if not fields:
+            raise _err(f"{path}.fields", "must map at least one column prefix to a message field")
+        ent["fields"] = {}
+        for prefix, fld in fields.items():
+            if not _NAME.match(prefix) or prefix in _RESERVED:
+                raise _err(f"{path}.fields.{prefix}", "is not a usable column prefix")
+            if not isinstance(fld, str) or not fld:
+                raise _err(f"{path}.fields.{prefix}", f"must be a message field name, got {fld!r}")
+            ent["fields"][prefix] = fld
+        f = d.get("per_step")
+        if isinstance(f, bool) or not isinstance(f, int) or not 1 <= f <= 100_000:
+            raise _err(f"{path}.per_step", f"must be an integer in 1..100000 (frames per control step), got {f!r}")
+        ent["per_step"] = f
+        for key, allowed, default in (("window", ("before", "after"), "before"), ("missing", ("nan", "error"), "nan"),
+                                      ("extra", ("last", "first", "error"), "last")):
+            val = d.get(key, default)
+            if val not in allowed:
+                raise _err(f"{path}.{key}", f"must be one of {list(allowed)}, got {val!r}")
+            ent[key] = val
+        width = max(2, len(str(f - 1)))
+        cols = [f"{p}_{i:0{width}d}" for p in ent["fields"] for i in range(f)] + [f"{name}_frames"]
+        clash = sorted((set(cols) & taken) | (set(cols) & _RESERVED))
+        if clash:
+            raise _err(path, f"makes column {clash[0]!r}, which another mapping entry already makes")
+        taken |= set(cols)
+        ent["columns"] = cols
+        res[name] = ent
+    return res
+
+
+def _frame_columns(ctx: _Ctx, m: dict[str, Any], steps_t: np.ndarray, steps_seg: np.ndarray,
+                   report: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The ``frames`` columns of every step (n,) each; fills ``report[name]`` with the counts."""
+    import warnings
+
+    out: dict[str, np.ndarray] = {}
+    n = steps_t.size
+    for name, e in (m.get("frames") or {}).items():
+        path = f"frames.{name}"
+        F = e["per_step"]
+        cols = {p: np.full((n, F), np.nan) for p in e["fields"]}
+        count = np.zeros(n, dtype=np.int64)
+        outside = 0
+        td = ctx.topic(e["topic"], f"{path}.topic", e["optional"])
+        if td is not None:
+            vals = {p: _floats(ctx, td, fld, path) for p, fld in e["fields"].items()}
+            fseg = _segments(m, td)
+            for seg in np.unique(np.concatenate([steps_seg, fseg])):
+                sm = np.flatnonzero(steps_seg == seg)
+                fm = np.flatnonzero(fseg == seg)
+                fm = fm[np.argsort(td.t_ns[fm], kind="stable")]
+                if sm.size == 0 or fm.size == 0:
+                    outside += int(fm.size)
+                    continue
+                T = steps_t[sm]
+                if e["window"] == "before":      # frame t belongs to the first step with t <= T
+                    k = np.searchsorted(T, td.t_ns[fm], side="left")
+                    ok = k < sm.size
+                else:                             # the last step with T <= t
+                    k = np.searchsorted(T, td.t_ns[fm], side="right") - 1
+                    ok = k >= 0
+                outside += int((~ok).sum())
+                k, fm = k[ok], fm[ok]
+                cnt = np.bincount(k, minlength=sm.size)
+                count[sm] = cnt
+                first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+                rank = np.arange(k.size) - first[k]
+                if e["extra"] == "last":
+                    slot = rank - np.maximum(cnt[k] - F, 0)
+                else:
+                    slot = rank
+                keep = (slot >= 0) & (slot < F)
+                for p in e["fields"]:
+                    cols[p][sm[k[keep]], slot[keep]] = vals[p][fm[keep]]
+        short = np.flatnonzero(count < F)
+        long = np.flatnonzero(count > F)
+        for bad, what, policy in ((short, "fewer", "missing"), (long, "more", "extra")):
+            if bad.size and e[policy] == "error":
+                i = int(bad[0])
+                raise McapInputError(f"{ctx.source.root}: topic '{e['topic']}' (mapping field '{path}'): the control "
+                                     f"step at log time {int(steps_t[i])} ns has {int(count[i])} frames, {what} than "
+                                     f"per_step = {F} ({path}.{policy} = \"error\"; {bad.size} such steps)")
+        report[name] = {"per_step": F, "steps": int(n), "steps_short": int(short.size), "steps_long": int(long.size),
+                        "frames_missing": int(np.maximum(F - count, 0).sum()),
+                        "frames_beyond_per_step": int(np.maximum(count - F, 0).sum()),
+                        "frames_outside_steps": outside}
+        if short.size or long.size:
+            warnings.warn(f"{path}: {short.size} of {n} steps had fewer than {F} frames (NaN slots), {long.size} had "
+                          f"more (kept the {e['extra']} {F}); {outside} frames fell outside every step", stacklevel=2)
+        width = max(2, len(str(F - 1)))
+        for p in e["fields"]:
+            for i in range(F):
+                out[f"{p}_{i:0{width}d}"] = cols[p][:, i]
+        out[f"{name}_frames"] = count.astype(np.float64)
+    return out

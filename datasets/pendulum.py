@@ -249,8 +249,7 @@ def _rk4_segment(y: np.ndarray, T: float, dt: float, r: float, w: float, psi0: f
     return hs, n, 0
 
 
-@njit(cache=True, parallel=True)
-def _segments_kernel(y: np.ndarray, vs: np.ndarray, seg: np.ndarray, dt: float, l: float, g: float, delta: float,
+def _segments_impl(y: np.ndarray, vs: np.ndarray, seg: np.ndarray, dt: float, l: float, g: float, delta: float,
                      y_end: np.ndarray, hsum: np.ndarray, nsteps: np.ndarray,
                      status: np.ndarray) -> None:  # pragma: no cover - numba
     B = seg.shape[0]
@@ -284,6 +283,13 @@ def _segments_kernel(y: np.ndarray, vs: np.ndarray, seg: np.ndarray, dt: float, 
         y[b, 1] = yy[1]
         y[b, 2] = yy[2]
         y[b, 3] = yy[3]
+
+
+# a parallel version for batches and a serial one for a few pendulums (a parallel launch can cost
+# milliseconds on a busy machine, more than a revolution of one pendulum)
+_segments_parallel = njit(cache=True, parallel=True)(_segments_impl)
+_segments_serial = njit(cache=True)(_segments_impl)
+_PARALLEL_MIN = 16
 
 
 def _status_error(status: np.ndarray, dt: float) -> None:
@@ -329,7 +335,8 @@ def integrate_segments(y0: np.ndarray, segments: np.ndarray, *, dt: float = 0.00
     hsum = np.zeros((B, S))
     nst = np.zeros((B, S), dtype=np.int64)
     status = np.zeros(B, dtype=np.int64)
-    _segments_kernel(y, vs, seg, float(dt), arm.l_m, arm.g, arm.delta, y_end, hsum, nst, status)
+    kernel = _segments_parallel if B >= _PARALLEL_MIN else _segments_serial
+    kernel(y, vs, seg, float(dt), arm.l_m, arm.g, arm.delta, y_end, hsum, nst, status)
     _status_error(status, dt)
     return SegmentResult(y_end, vs, hsum, nst)
 
@@ -517,7 +524,7 @@ def circle_grid_heights(radius_m: np.ndarray, omega_hz: np.ndarray, *, n_circles
     r = np.ascontiguousarray(radius_m, dtype=np.float64).ravel()
     f = np.ascontiguousarray(omega_hz, dtype=np.float64).ravel()
     if r.shape != f.shape:
-        raise ValueError(f"radius_m and omega_hz must have one shape, got {np.shape(radius_m)} and {np.shape(omega_hz)}")
+        raise ValueError(f"radius_m and omega_hz must have one shape, got {np.shape(radius_m)}, {np.shape(omega_hz)}")
     if not (math.isfinite(dt) and dt > 0):
         raise IntegrationError(f"dt must be a finite number > 0, got {dt!r}", "dt")
     if np.any(f <= 0) or np.any(r < 0):
@@ -628,9 +635,9 @@ class CameraParams:
         nominal = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])  # u east, v south, looking down
         return nominal @ (Rt @ Rz).T
 
-    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pixel coordinates (u, v) and depth (m) of world points (..., 3)."""
-        R = self.rotation()
+    def project(self, points: np.ndarray, R: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pixel coordinates (u, v) and depth (m) of world points (..., 3); R: :meth:`rotation`, if known."""
+        R = self.rotation() if R is None else R
         c = np.array([self.offset_m[0], self.offset_m[1], self.height_m])
         d = np.asarray(points, dtype=float) - c
         cam = d @ R.T
@@ -639,7 +646,8 @@ class CameraParams:
         v = self.principal_px[1] + self.focal_px * cam[..., 1] / depth
         return u, v, depth
 
-    def observe(self, ball: np.ndarray, patch: np.ndarray, noise: np.ndarray, mis: np.ndarray) -> tuple[
+    def observe(self, ball: np.ndarray, patch: np.ndarray, noise: np.ndarray, mis: np.ndarray,
+                R: np.ndarray | None = None) -> tuple[
             np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """(dx, dy) in pixels for ball and patch centres (..., 3) in world coordinates.
 
@@ -647,8 +655,8 @@ class CameraParams:
         for the per-frame misclassified fraction.  Returns dx, dy, in_view (the ball blob lies in
         the image) and the blob details (centroids in px and pixel counts).
         """
-        ub, vb, db = self.project(ball)
-        up, vp, dp = self.project(patch)
+        ub, vb, db = self.project(ball, R)
+        up, vp, dp = self.project(patch, R)
         rb = self.focal_px * self.ball_radius_m / db            # ball radius in px
         n_b = math.pi * rb ** 2
         n_p = math.pi * (self.focal_px * self.patch_radius_m / dp) ** 2
@@ -814,6 +822,7 @@ class ArmEnv:
         if method not in ("rk4", "solve_ivp"):
             raise ValueError(f"method must be 'rk4' or 'solve_ivp', got {method!r}")
         self.dt, self.method = float(dt), method
+        self._R = self.camera.rotation()
         self.seeds = [int(s) for s in seeds]
         self.B = len(self.seeds)
         self.F = frames_per_revolution(self.timing.frame_hz, self.arm.omega_hz)
@@ -872,21 +881,24 @@ class ArmEnv:
         tick = 1.0 / tm.frame_hz
         lead = tm.capture_lead_ms * 1e-3
         rem = arm.period_s - F * tick                      # >= 0: the last tick absorbs it
-        moving = np.where(r > 0, MOVE, HOLD)
-        seg = np.zeros((B, 3 * F, 5))
-        t_rel = np.zeros((B, F))                           # capture times from the revolution start
-        clock = np.zeros(B)
-        for j in range(F):
-            psi_j = w * tick * j
-            t_cap = tick - lead + d["jit"][:, j]
-            t_rest = lead - d["jit"][:, j] + (rem if j == F - 1 else 0.0)
-            psi_cap = psi_j + w * t_cap
-            seg[:, 3 * j] = np.stack([t_cap, r, np.full(B, w), np.full(B, psi_j), moving], axis=1)
-            seg[:, 3 * j + 1] = np.stack([t_rest, r, np.full(B, w), psi_cap, moving], axis=1)
-            psi_end = psi_cap + w * t_rest
-            seg[:, 3 * j + 2] = np.stack([d["delay"][:, j], r, np.full(B, w), psi_end, np.full(B, HOLD)], axis=1)
-            t_rel[:, j] = clock + t_cap
-            clock = clock + t_cap + t_rest + d["delay"][:, j]
+        moving = np.where(r > 0, MOVE, HOLD)[:, None]
+        jit, delay = d["jit"], d["delay"]
+        psi_j = (w * tick) * np.arange(F)[None, :]
+        t_cap = tick - lead + jit                          # (B, F) from the tick's start to the capture
+        t_rest = lead - jit
+        t_rest[:, -1] += rem
+        psi_cap = psi_j + w * t_cap
+        psi_end = psi_cap + w * t_rest
+        seg = np.empty((B, F, 3, 5))
+        seg[:, :, :, 1] = r[:, None, None]
+        seg[:, :, :, 2] = w
+        seg[:, :, 0, 0], seg[:, :, 0, 3], seg[:, :, 0, 4] = t_cap, psi_j, moving
+        seg[:, :, 1, 0], seg[:, :, 1, 3], seg[:, :, 1, 4] = t_rest, psi_cap, moving
+        seg[:, :, 2, 0], seg[:, :, 2, 3], seg[:, :, 2, 4] = delay, psi_end, HOLD
+        seg = seg.reshape(B, 3 * F, 5)
+        tick_len = t_cap + t_rest + delay
+        t_rel = np.cumsum(tick_len, axis=1) - tick_len + t_cap   # capture times from the revolution start
+        clock = tick_len.sum(axis=1)
         y_start = self.y.copy()
         if self.method == "rk4":
             res = integrate_segments(self.y, seg, dt=self.dt, arm=arm, v_support=self.v_support)
@@ -904,11 +916,10 @@ class ArmEnv:
             h_mean = np.full(B, np.nan)
         self.y = y_end[:, -1].copy()
         y_cap = y_end[:, 0::3]                             # (B, F, 4) state at each capture
-        psi_cap = seg[:, 1::3, 3]                          # support angle at each capture
         sup = np.stack([r[:, None] * (np.cos(psi_cap) - 1.0), r[:, None] * np.sin(psi_cap),
                         np.zeros_like(psi_cap)], axis=-1)
         ball = sup + bob_position(y_cap, arm.l_m)
-        dx, dy, in_view, blobs = self.camera.observe(ball, sup, d["noise"], d["mis"])
+        dx, dy, in_view, blobs = self.camera.observe(ball, sup, d["noise"], d["mis"], self._R)
         valid = in_view & ~d["dropped"]
         t_start = self.t_ns.copy()
         t_cap_ns = t_start[:, None] + np.round(t_rel * 1e9).astype(np.int64)

@@ -20,4 +20,5 @@ STAGES = [
     "statemerge.stages.perimeter_report",
     "statemerge.stages.smtc", "statemerge.stages.bfmm", "statemerge.stages.estimate", "statemerge.stages.oracle",
     "statemerge.stages.baum_welch", "statemerge.stages.sga",
+    "statemerge.stages.arm_sim", "statemerge.stages.features",
 ]
