@@ -20,5 +20,7 @@ STAGES = [
     "statemerge.stages.perimeter_report",
     "statemerge.stages.smtc", "statemerge.stages.bfmm", "statemerge.stages.estimate", "statemerge.stages.oracle",
     "statemerge.stages.baum_welch", "statemerge.stages.sga",
-    "statemerge.stages.arm_sim", "statemerge.stages.features",
+    "statemerge.stages.quantize",
+    "statemerge.stages.arm_sim",
+    "statemerge.stages.features",
 ]
