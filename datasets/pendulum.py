@@ -935,3 +935,286 @@ def with_overrides(obj: Any, values: dict[str, Any]) -> Any:
     """A copy of a params dataclass with some fields replaced (lists become tuples)."""
     return replace(obj, **{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
 
+
+
+# ------------------------------------------------------------------------------------------------
+# Controllers and closed-loop evaluation
+# ------------------------------------------------------------------------------------------------
+# A controller chooses the support radius (m; 0 = rest, action b) of the next revolution for n arms
+# from their last K revolutions of frames: ``frames`` maps "dx" / "dy" to (n, K, F) pixel arrays,
+# oldest revolution first, NaN where a frame was lost.
+
+
+def _mean_H(frames: dict[str, np.ndarray]) -> np.ndarray:
+    """Mean H = |(dx, dy)| over the valid frames of the last revolution, (n,); NaN if none."""
+    H = np.hypot(frames["dx"][:, -1], frames["dy"][:, -1])
+    ok = ~np.isnan(H)
+    with np.errstate(invalid="ignore"):
+        return np.where(ok.any(axis=1), np.where(ok, H, 0.0).sum(axis=1) / np.maximum(ok.sum(axis=1), 1), np.nan)
+
+
+@dataclass
+class Controller:
+    """Base: ``name``, ``kind`` (learned / open_loop / threshold / reference), the planned-for alpha
+    and the parameter (r in mm, Theta in px) for the tables; ``history`` revolutions it looks at."""
+
+    name: str
+    kind: str
+    alpha: float | None = None
+    param: float | None = None
+    history: int = 1
+
+    def radii(self, frames: dict[str, np.ndarray], revolution: int) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+
+@dataclass
+class OpenLoop(Controller):
+    """Circle at ``radius_m`` every revolution, ignoring the camera (cost r in mm)."""
+
+    radius_m: float = 0.0
+
+    def radii(self, frames: dict[str, np.ndarray], revolution: int) -> np.ndarray:
+        return np.full(frames["dx"].shape[0], self.radius_m)
+
+
+@dataclass
+class Threshold(Controller):
+    """b (rest) if the last revolution's mean H > theta_px, else a (circle of radius_m)."""
+
+    theta_px: float = 0.0
+    radius_m: float = 0.05
+
+    def radii(self, frames: dict[str, np.ndarray], revolution: int) -> np.ndarray:
+        H = _mean_H(frames)
+        return np.where(H > self.theta_px, 0.0, self.radius_m)
+
+
+@dataclass
+class RandomActions(Controller):
+    """a with probability p_a, else b, independently per revolution (seeded per arm slot)."""
+
+    p_a: float = 0.5
+    radius_m: float = 0.05
+    seed: int = 0
+
+    def radii(self, frames: dict[str, np.ndarray], revolution: int) -> np.ndarray:
+        n = frames["dx"].shape[0]
+        u = np.random.default_rng([self.seed, revolution]).random(n)
+        return np.where(u < self.p_a, self.radius_m, 0.0)
+
+
+@dataclass
+class ScheduleActions(Controller):
+    """A fixed action sequence (e.g. the exploration schedule), repeated: open loop."""
+
+    labels: tuple[str, ...] = ("a",)
+    radius_m: float = 0.05
+
+    def radii(self, frames: dict[str, np.ndarray], revolution: int) -> np.ndarray:
+        a = self.labels[revolution % len(self.labels)]
+        return np.full(frames["dx"].shape[0], self.radius_m if a == "a" else 0.0)
+
+
+@dataclass
+class IntervalPolicy(Controller):
+    """ARMPOLICY: the action of the interval [lo, hi) of H holding the last revolution's mean H;
+    intervals = [(lo, hi, radius_m), ...] covering the real line."""
+
+    intervals: tuple[tuple[float, float, float], ...] = ()
+
+    def radii(self, frames: dict[str, np.ndarray], revolution: int) -> np.ndarray:
+        H = np.nan_to_num(_mean_H(frames), nan=0.0)
+        edges = np.array([hi for _, hi, _ in self.intervals[:-1]])
+        act = np.array([r for _, _, r in self.intervals])
+        return act[np.searchsorted(edges, H, side="right")]
+
+
+@dataclass
+class ClusterPolicy(Controller):
+    """The learned controller: features of the live frames (the features stage's recipe), the nearest
+    codebook centre (no refitting), and that state's action radius."""
+
+    spec: Any = None          # statemerge.algorithms.features.FeatureSpec
+    codebook: Any = None      # statemerge.algorithms.quantize.Codebook
+    radius_of_state: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        self.history = self.spec.steps_needed()
+        cols = self.spec.columns()
+        missing = [c for c in self.codebook.columns if c not in cols]
+        if missing:
+            raise ValueError(f"the codebook's column {missing[0]!r} is not a feature of the recipe ({cols})")
+        self._take = np.array([cols.index(c) for c in self.codebook.columns])
+        if len(self.radius_of_state) < self.codebook.n_symbols:
+            raise ValueError("radius_of_state needs an action for every codebook symbol")
+        bad = [c for c in self.spec.components if c not in ("dx", "dy")]
+        if bad:
+            raise ValueError(f"the arm's camera gives components dx, dy; the recipe asks for {bad[0]!r}")
+
+    def states(self, frames: dict[str, np.ndarray]) -> np.ndarray:
+        X = np.stack([frames[c] for c in self.spec.components], axis=-1)   # (n, K, F, C)
+        feats = self.spec.transform_last(X)
+        return self.codebook.transform(feats[:, self._take])
+
+    def radii(self, frames: dict[str, np.ndarray], revolution: int) -> np.ndarray:
+        return np.asarray(self.radius_of_state, dtype=float)[self.states(frames)]
+
+
+@dataclass
+class ClosedLoopResult:
+    """Per controller (rows) and seed (columns): mean H, mean cost (radius in mm), fraction of
+    circling revolutions, sd of the per-revolution mean H; ``H`` (C, S, revolutions) the
+    per-revolution mean H and ``radius_mm`` (C, S, revolutions) the commands."""
+
+    controllers: list[Controller]
+    seeds: list[int]
+    H_mean: np.ndarray
+    C_mean: np.ndarray
+    a_frac: np.ndarray
+    H_sd: np.ndarray
+    H: np.ndarray
+    radius_mm: np.ndarray
+
+
+def run_closed_loop(controllers: Sequence[Controller], seeds: Sequence[int], revolutions: int, *,
+                    arm: ArmParams | None = None, camera: CameraParams | None = None,
+                    timing: TimingParams | None = None, dt: float = 0.005) -> ClosedLoopResult:
+    """Run every controller with every seed for ``revolutions`` revolutions from rest, as one batch.
+
+    Arm (c, s) uses seed ``seeds[s]`` whatever the controller, so controllers see common random
+    numbers (the same noise, jitter and delays).  The cost of a revolution is its radius in mm
+    (C(a) = 50, C(b) = 0 for the thesis's actions); H of a revolution is the mean over its valid frames.
+    """
+    ctrls, sds = list(controllers), [int(s) for s in seeds]
+    C, S = len(ctrls), len(sds)
+    env = ArmEnv([s for _ in ctrls for s in sds], arm=arm, camera=camera, timing=timing, dt=dt)
+    K = max(c.history for c in ctrls)
+    pre = env.preroll
+    hist = {k: np.repeat(getattr(pre, k)[:, None, :], K, axis=1) for k in ("dx", "dy")}   # (B, K, F)
+    H = np.zeros((C, S, revolutions))
+    R = np.zeros((C, S, revolutions))
+    for t in range(revolutions):
+        radius = np.empty(C * S)
+        for i, c in enumerate(ctrls):
+            rows = slice(i * S, (i + 1) * S)
+            radius[rows] = c.radii({k: v[rows, K - c.history:] for k, v in hist.items()}, t)
+        rev = env.step(radius)
+        for k in ("dx", "dy"):
+            hist[k] = np.concatenate([hist[k][:, 1:], getattr(rev, k)[:, None, :]], axis=1)
+        H[:, :, t] = rev.mean_H().reshape(C, S)
+        R[:, :, t] = (1e3 * radius).reshape(C, S)
+    # a revolution whose frames were all lost has no H: it is left out of that arm's mean (never seen so far)
+    with np.errstate(invalid="ignore"):
+        return ClosedLoopResult(ctrls, sds, np.nanmean(H, axis=2), R.mean(axis=2), (R > 0).mean(axis=2),
+                                np.nanstd(H, axis=2), H, R)
+
+
+# ------------------------------------------------------------------------------------------------
+# Stage parameters of the simulator (shared by every stage that runs the arm)
+# ------------------------------------------------------------------------------------------------
+
+def _check_camera(v: dict) -> None:
+    import dataclasses
+
+    known = {f.name for f in dataclasses.fields(CameraParams)}
+    bad = sorted(set(v) - known)
+    if bad:
+        raise ValueError(f"unknown camera setting {bad[0]!r} (known: {sorted(known)})")
+    try:
+        with_overrides(CameraParams(), v).check()
+    except (TypeError, ValueError) as e:
+        raise ValueError(str(e)) from None
+
+
+def sim_params() -> list[Any]:
+    """The simulator's stage params (one declaration for every stage that runs the arm); the
+    experiment shares one table of values, ``"*" = "@worlds.arm.NAME"``."""
+    from statemerge.pipeline import Param
+
+    return [
+        Param("radius_mm", float, default=50.0, ge=0.0, doc="support circle radius r of action a, mm"),
+        Param("omega_hz", float, default=1.25, gt=0.0, doc="circling frequency (1 revolution = 1/omega_hz s)"),
+        Param("l_mm", float, default=215.0, gt=0.0, doc="link length l, mm"),
+        Param("delta", float, default=1.6, ge=0.0, doc="damping coefficient delta, 1/s"),
+        Param("g", float, default=9.81, gt=0.0, doc="gravity, m/s^2"),
+        Param("dt", float, default=0.005, gt=0.0, doc="RK4 step, s (5 ms: mean-height error < 0.03 mm)"),
+        Param("frame_hz", float, default=25.0, gt=0.0, doc="camera and control rate, Hz"),
+        Param("jitter_ms", float, default=1.0, ge=0.0, doc="frame capture jitter, +- ms"),
+        Param("delay_prob", float, default=0.002, ge=0.0, le=1.0, doc="chance per control tick of a stall"),
+        Param("drop_prob", float, default=0.001, ge=0.0, le=1.0, doc="chance that a frame is lost"),
+        Param("camera", dict, default={}, check=_check_camera,
+              doc="overrides of the camera model (datasets.pendulum.CameraParams fields)"),
+    ]
+
+
+SIM_PARAM_NAMES = ("radius_mm", "omega_hz", "l_mm", "delta", "g", "dt", "frame_hz", "jitter_ms", "delay_prob",
+                   "drop_prob", "camera")
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    arm: ArmParams
+    camera: CameraParams
+    timing: TimingParams
+    dt: float
+
+
+def sim_settings(stage: str, params: dict[str, Any]) -> SimSettings:
+    """The simulator's settings from the stage params of :func:`sim_params`; a bad combination raises
+    ParamError (one line naming the stage and parameter)."""
+    from statemerge.pipeline import ParamError
+
+    p = params
+    arm = ArmParams(l_m=p["l_mm"] / 1e3, g=p["g"], delta=p["delta"], omega_hz=p["omega_hz"],
+                    radius_a_m=p["radius_mm"] / 1e3)
+    timing = TimingParams(frame_hz=p["frame_hz"], jitter_ms=p["jitter_ms"], delay_prob=p["delay_prob"],
+                          drop_prob=p["drop_prob"])
+    try:
+        timing.check(arm)
+    except ValueError as e:
+        name = "frame_hz" if "frame" in str(e) and "leaves" in str(e) else "jitter_ms"
+        raise ParamError(f"stage '{stage}': parameter '{name}': {e}") from None
+    return SimSettings(arm, with_overrides(CameraParams(), p["camera"]), timing, float(p["dt"]))
+
+
+def integration_param_error(stage: str, e: IntegrationError, dt: float) -> Exception:
+    """The one-line ParamError of a diverged integration."""
+    from statemerge.pipeline import ParamError
+
+    return ParamError(f"stage '{stage}': parameter '{e.param}' = {dt:g}: {e}")
+
+
+def closed_loop_rows(res: ClosedLoopResult) -> dict[str, list[Any]]:
+    """ARM_EVAL columns (schemas/arm.py) of a closed-loop result, one row per (controller, seed)."""
+    rows: dict[str, list[Any]] = {k: [] for k in ("controller", "kind", "alpha", "param", "seed", "revolutions",
+                                                  "H_mean", "C_mean", "a_frac", "H_sd", "group")}
+    for i, c in enumerate(res.controllers):
+        for j, s in enumerate(res.seeds):
+            rows["controller"].append(c.name)
+            rows["kind"].append(c.kind)
+            rows["alpha"].append(c.alpha)
+            rows["param"].append(c.param)
+            rows["seed"].append(s)
+            rows["revolutions"].append(int(res.H.shape[2]))
+            rows["H_mean"].append(float(res.H_mean[i, j]))
+            rows["C_mean"].append(float(res.C_mean[i, j]))
+            rows["a_frac"].append(float(res.a_frac[i, j]))
+            rows["H_sd"].append(float(res.H_sd[i, j]))
+            rows["group"].append(None)
+    return rows
+
+
+def closed_loop_path(res: ClosedLoopResult, revolutions: int) -> dict[str, list[Any]]:
+    """ARM_PATH columns: the first ``revolutions`` revolutions of the first seed of every controller."""
+    rows: dict[str, list[Any]] = {k: [] for k in ("controller", "seed", "revolution", "H", "radius_mm")}
+    n = min(revolutions, res.H.shape[2])
+    for i, c in enumerate(res.controllers):
+        for t in range(n):
+            rows["controller"].append(c.name)
+            rows["seed"].append(res.seeds[0])
+            rows["revolution"].append(t)
+            h = float(res.H[i, 0, t])
+            rows["H"].append(None if math.isnan(h) else h)
+            rows["radius_mm"].append(float(res.radius_mm[i, 0, t]))
+    return rows

@@ -22,7 +22,6 @@ averaged over the integrator steps of the previous revolution and over its frame
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import numpy as np
@@ -37,7 +36,9 @@ from statemerge.datasets.pendulum import (
     Revolution,
     TimingParams,
     explore_schedule,
-    with_overrides,
+    integration_param_error,
+    sim_params,
+    sim_settings,
 )
 from statemerge.pipeline import Mcap, Param, ParamError, Table, stage
 from statemerge.schemas.trace import TRUTH
@@ -58,19 +59,6 @@ ARM_MAPPING: dict[str, Any] = {
     "action": {"topic": ACTION_TOPIC, "field": "label", "labels": ["a", "b"]},
     "frames": {"camera": {"topic": CAMERA_TOPIC, "fields": {"dx": "dx", "dy": "dy"}, "per_step": 20}},
 }
-
-_CAMERA_FIELDS = {f.name for f in dataclasses.fields(CameraParams)}
-
-
-def _check_camera(v: dict) -> None:
-    bad = sorted(set(v) - _CAMERA_FIELDS)
-    if bad:
-        raise ValueError(f"unknown camera setting {bad[0]!r} (known: {sorted(_CAMERA_FIELDS)})")
-    try:
-        with_overrides(CameraParams(), v).check()
-    except (TypeError, ValueError) as e:
-        raise ValueError(str(e)) from None
-
 
 def arm_log(revs: list[Revolution], radii: list[float], labels: list[str], omega_hz: float, meta: dict[str, str]
             ) -> bytes:
@@ -137,27 +125,14 @@ def run_arm(labels: list[str], *, seed: int, arm: ArmParams, camera: CameraParam
         Param("schedule", str, default="a^4 b^k a^k b^10",
               doc="exploration pattern, one pass per k in k_range, repeated and cut at `revolutions`"),
         Param("k_range", list, default=[1, 10], doc="[k_first, k_last] of the pattern's k"),
-        Param("radius_mm", float, default=50.0, ge=0.0, doc="support circle radius r of action a, mm"),
-        Param("omega_hz", float, default=1.25, gt=0.0, doc="circling frequency (1 revolution = 1/omega_hz s)"),
-        Param("l_mm", float, default=215.0, gt=0.0, doc="link length l, mm"),
-        Param("delta", float, default=1.6, ge=0.0, doc="damping coefficient delta, 1/s"),
-        Param("g", float, default=9.81, gt=0.0, doc="gravity, m/s^2"),
-        Param("dt", float, default=0.005, gt=0.0, doc="RK4 step, s (5 ms: mean-height error < 0.03 mm)"),
+        *sim_params(),
         Param("method", str, default="rk4", choices=("rk4", "solve_ivp"), doc="integrator (solve_ivp: cross-check)"),
-        Param("frame_hz", float, default=25.0, gt=0.0, doc="camera and control rate, Hz"),
-        Param("jitter_ms", float, default=1.0, ge=0.0, doc="frame capture jitter, +- ms"),
-        Param("delay_prob", float, default=0.002, ge=0.0, le=1.0, doc="chance per control tick of a stall"),
-        Param("drop_prob", float, default=0.001, ge=0.0, le=1.0, doc="chance that a frame is lost"),
-        Param("camera", dict, default={}, check=_check_camera,
-              doc="overrides of the camera model (datasets.pendulum.CameraParams fields)"),
         Param("seed", int, default=0, ge=0, doc="noise, jitter and delay seed"),
     ],
     outputs={"log": Mcap(), "truth": Table(TRUTH)},
     example=lambda: ({}, {"revolutions": 6, "schedule": "a^2 b^k", "k_range": [1, 2], "seed": 1}),
 )
-def arm_sim(*, revolutions: int, schedule: str, k_range: list, radius_mm: float, omega_hz: float, l_mm: float,
-            delta: float, g: float, dt: float, method: str, frame_hz: float, jitter_ms: float, delay_prob: float,
-            drop_prob: float, camera: dict, seed: int) -> dict:
+def arm_sim(*, revolutions: int, schedule: str, k_range: list, method: str, seed: int, **sim: Any) -> dict:
     """Exploration run of the camera-observed spherical-pendulum arm (thesis 7.6): blob MCAP log + truth."""
     name = "stage 'arm_sim'"
     if (len(k_range) != 2 or not all(isinstance(k, int) and not isinstance(k, bool) for k in k_range)
@@ -168,17 +143,12 @@ def arm_sim(*, revolutions: int, schedule: str, k_range: list, radius_mm: float,
         labels = explore_schedule(revolutions, schedule, range(k_range[0], k_range[1] + 1))
     except ValueError as e:
         raise ParamError(f"{name}: parameter 'schedule': {e}") from None
-    arm = ArmParams(l_m=l_mm / 1e3, g=g, delta=delta, omega_hz=omega_hz, radius_a_m=radius_mm / 1e3)
-    timing = TimingParams(frame_hz=frame_hz, jitter_ms=jitter_ms, delay_prob=delay_prob, drop_prob=drop_prob)
+    st = sim_settings("arm_sim", sim)
     try:
-        timing.check(arm)
-    except ValueError as e:
-        raise ParamError(f"{name}: parameter 'frame_hz' / 'jitter_ms': {e}") from None
-    cam = with_overrides(CameraParams(), camera)
-    try:
-        revs, radii, y_final = run_arm(labels, seed=seed, arm=arm, camera=cam, timing=timing, dt=dt, method=method)
+        revs, radii, y_final = run_arm(labels, seed=seed, arm=st.arm, camera=st.camera, timing=st.timing, dt=st.dt,
+                                       method=method)
     except IntegrationError as e:
-        raise ParamError(f"{name}: parameter '{e.param}' = {dt:g}: {e}") from None
+        raise integration_param_error("arm_sim", e, st.dt) from None
     meta = {"simulator": "arm", "seed": str(seed), "revolutions": str(revolutions), "schedule": schedule,
             "k_range": str(k_range), "frames_per_revolution": str(revs[0].dx.shape[1])}
-    return {"log": arm_log(revs, radii, labels, omega_hz, meta), "truth": arm_truth(revs, y_final, arm.l_m)}
+    return {"log": arm_log(revs, radii, labels, st.arm.omega_hz, meta), "truth": arm_truth(revs, y_final, st.arm.l_m)}

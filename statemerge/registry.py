@@ -23,4 +23,10 @@ STAGES = [
     "statemerge.stages.quantize",
     "statemerge.stages.arm_sim",
     "statemerge.stages.features",
+    "statemerge.stages.arm_mdp",
+    "statemerge.stages.arm_plan",
+    "statemerge.stages.arm_eval",
+    "statemerge.stages.arm_baselines",
+    "statemerge.stages.arm_dynamics",
+    "statemerge.stages.arm_report",
 ]
