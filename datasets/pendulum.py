@@ -117,16 +117,45 @@ OMEGA0_HZ = math.sqrt(9.81 / 0.215) / (2.0 * math.pi)
 # Equations of motion
 # ------------------------------------------------------------------------------------------------
 
-@njit(cache=True, inline="always")
-def _accel(th: float, ph: float, thd: float, phd: float, ax: float, ay: float, l: float, g: float,
-           delta: float) -> tuple[float, float]:  # pragma: no cover - numba
-    sth = math.sin(th)
-    cth = math.cos(th)
-    sph = math.sin(ph)
-    cph = math.cos(ph)
-    thdd = 2.0 * thd * phd * sph / cph - (ax * cth + g * sth) / (l * cph) - delta * thd
-    phdd = -thd * thd * cph * sph + (ax * sth * sph - ay * cph) / l - g / l * cth * sph - delta * phd
+# Inlined polynomial sin/cos (Cody-Waite reduction to [-pi/4, pi/4], Taylor to x^15 / x^16, error
+# < 2e-16 over the range that matters): unlike libm calls they vectorise across the batch.
+
+_S = (-1.0 / 6, 1.0 / 120, -1.0 / 5040, 1.0 / 362880, -1.0 / 39916800, 1.0 / 6227020800, -1.0 / 1307674368000)
+_C = (-0.5, 1.0 / 24, -1.0 / 720, 1.0 / 40320, -1.0 / 3628800, 1.0 / 479001600, -1.0 / 87178291200,
+      1.0 / 20922789888000)
+_S3, _S5, _S7, _S9, _S11, _S13, _S15 = _S
+_C2, _C4, _C6, _C8, _C10, _C12, _C14, _C16 = _C
+_TWO_OVER_PI = 2.0 / math.pi
+_PIO2_HI = 1.5707963267341256e+00
+_PIO2_LO = 6.077100506506192e-11
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _sincos(x: float) -> tuple[float, float]:  # pragma: no cover - numba
+    q = math.floor(x * _TWO_OVER_PI + 0.5)
+    r = (x - q * _PIO2_HI) - q * _PIO2_LO
+    z = r * r
+    s = r + r * z * (_S3 + z * (_S5 + z * (_S7 + z * (_S9 + z * (_S11 + z * (_S13 + z * _S15))))))
+    c = 1.0 + z * (_C2 + z * (_C4 + z * (_C6 + z * (_C8 + z * (_C10 + z * (_C12 + z * (_C14 + z * _C16)))))))
+    qi = np.int64(q) & 3
+    swap = qi & 1
+    ss = 1.0 - 2.0 * ((qi >> 1) & 1)
+    sc = 1.0 - 2.0 * (((qi + 1) >> 1) & 1)
+    sn = ss * (c if swap else s)
+    cs = sc * (s if swap else c)
+    return sn, cs
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _accel_fast(th: float, ph: float, thd: float, phd: float, ax: float, ay: float, il: float, g: float,
+                delta: float) -> tuple[float, float]:  # pragma: no cover - numba
+    sth, cth = _sincos(th)
+    sph, cph = _sincos(ph)
+    icph = 1.0 / cph
+    thdd = 2.0 * thd * phd * sph * icph - (ax * cth + g * sth) * icph * il - delta * thd
+    phdd = -thd * thd * cph * sph + (ax * sth * sph - ay * cph) * il - g * il * cth * sph - delta * phd
     return thdd, phdd
+
 
 
 def accelerations(th: Any, ph: Any, thd: Any, phd: Any, ax: Any, ay: Any, l: float = 0.215, g: float = 9.81,
@@ -217,34 +246,34 @@ def _rk4_segment(y: np.ndarray, T: float, dt: float, r: float, w: float, psi0: f
     h = T / n
     h2 = 0.5 * h
     A = r * w * w
+    il = 1.0 / l
     th, ph, thd, phd = y[0], y[1], y[2], y[3]
     hs = 0.0
     for k in range(n):
         p0 = psi0 + w * h * k
-        c0 = math.cos(p0)
-        s0 = math.sin(p0)
-        c1 = math.cos(p0 + w * h2)
-        s1 = math.sin(p0 + w * h2)
-        c2 = math.cos(p0 + w * h)
-        s2 = math.sin(p0 + w * h)
-        a1, b1 = _accel(th, ph, thd, phd, -A * c0, -A * s0, l, g, delta)
-        a2, b2 = _accel(th + h2 * thd, ph + h2 * phd, thd + h2 * a1, phd + h2 * b1, -A * c1, -A * s1, l, g, delta)
-        a3, b3 = _accel(th + h2 * thd + h2 * h2 * a1, ph + h2 * phd + h2 * h2 * b1, thd + h2 * a2, phd + h2 * b2,
-                        -A * c1, -A * s1, l, g, delta)
-        a4, b4 = _accel(th + h * thd + h * h2 * a2, ph + h * phd + h * h2 * b2, thd + h * a3, phd + h * b3,
-                        -A * c2, -A * s2, l, g, delta)
+        s0, c0 = _sincos(p0)
+        s1, c1 = _sincos(p0 + w * h2)
+        s2, c2 = _sincos(p0 + w * h)
+        a1, b1 = _accel_fast(th, ph, thd, phd, -A * c0, -A * s0, il, g, delta)
+        a2, b2 = _accel_fast(th + h2 * thd, ph + h2 * phd, thd + h2 * a1, phd + h2 * b1, -A * c1, -A * s1, il, g,
+                             delta)
+        a3, b3 = _accel_fast(th + h2 * thd + h2 * h2 * a1, ph + h2 * phd + h2 * h2 * b1, thd + h2 * a2, phd + h2 * b2,
+                             -A * c1, -A * s1, il, g, delta)
+        a4, b4 = _accel_fast(th + h * thd + h * h2 * a2, ph + h * phd + h * h2 * b2, thd + h * a3, phd + h * b3,
+                             -A * c2, -A * s2, il, g, delta)
         th = th + h * (thd + h / 6.0 * (a1 + a2 + a3))
         ph = ph + h * (phd + h / 6.0 * (b1 + b2 + b3))
         thd = thd + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         phd = phd + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-        cph = math.cos(ph)
+        sph, cph = _sincos(ph)
+        sth, cth = _sincos(th)
         if not (abs(thd) < _RATE_MAX and abs(phd) < _RATE_MAX):
             y[0], y[1], y[2], y[3] = th, ph, thd, phd
             return hs, k + 1, 1
         if not abs(cph) > _COS_MIN:
             y[0], y[1], y[2], y[3] = th, ph, thd, phd
             return hs, k + 1, 2
-        hs += l * (1.0 - math.cos(th) * cph)
+        hs += l * (1.0 - cth * cph)
     y[0], y[1], y[2], y[3] = th, ph, thd, phd
     return hs, n, 0
 
@@ -387,46 +416,6 @@ def circle_segments(schedule: Sequence[float], arm: ArmParams | None = None, spl
 # ------------------------------------------------------------------------------------------------
 # Fig. 7.6: the (r, omega) grid as one batch, SIMD over pendulums
 # ------------------------------------------------------------------------------------------------
-# Inlined polynomial sin/cos (Cody-Waite reduction to [-pi/4, pi/4], Taylor to x^15 / x^16, error
-# < 2e-16 over the range that matters): unlike libm calls they vectorise across the batch.
-
-_S = (-1.0 / 6, 1.0 / 120, -1.0 / 5040, 1.0 / 362880, -1.0 / 39916800, 1.0 / 6227020800, -1.0 / 1307674368000)
-_C = (-0.5, 1.0 / 24, -1.0 / 720, 1.0 / 40320, -1.0 / 3628800, 1.0 / 479001600, -1.0 / 87178291200,
-      1.0 / 20922789888000)
-_S3, _S5, _S7, _S9, _S11, _S13, _S15 = _S
-_C2, _C4, _C6, _C8, _C10, _C12, _C14, _C16 = _C
-_TWO_OVER_PI = 2.0 / math.pi
-_PIO2_HI = 1.5707963267341256e+00
-_PIO2_LO = 6.077100506506192e-11
-
-
-@njit(cache=True, fastmath=True, inline="always")
-def _sincos(x: float) -> tuple[float, float]:  # pragma: no cover - numba
-    q = math.floor(x * _TWO_OVER_PI + 0.5)
-    r = (x - q * _PIO2_HI) - q * _PIO2_LO
-    z = r * r
-    s = r + r * z * (_S3 + z * (_S5 + z * (_S7 + z * (_S9 + z * (_S11 + z * (_S13 + z * _S15))))))
-    c = 1.0 + z * (_C2 + z * (_C4 + z * (_C6 + z * (_C8 + z * (_C10 + z * (_C12 + z * (_C14 + z * _C16)))))))
-    qi = np.int64(q) & 3
-    swap = qi & 1
-    ss = 1.0 - 2.0 * ((qi >> 1) & 1)
-    sc = 1.0 - 2.0 * (((qi + 1) >> 1) & 1)
-    sn = ss * (c if swap else s)
-    cs = sc * (s if swap else c)
-    return sn, cs
-
-
-@njit(cache=True, fastmath=True, inline="always")
-def _accel_fast(th: float, ph: float, thd: float, phd: float, ax: float, ay: float, il: float, g: float,
-                delta: float) -> tuple[float, float]:  # pragma: no cover - numba
-    sth, cth = _sincos(th)
-    sph, cph = _sincos(ph)
-    icph = 1.0 / cph
-    thdd = 2.0 * thd * phd * sph * icph - (ax * cth + g * sth) * icph * il - delta * thd
-    phdd = -thd * thd * cph * sph + (ax * sth * sph - ay * cph) * il - g * il * cth * sph - delta * phd
-    return thdd, phdd
-
-
 _CHUNK = 64
 
 
@@ -1094,11 +1083,25 @@ def run_closed_loop(controllers: Sequence[Controller], seeds: Sequence[int], rev
     hist = {k: np.repeat(getattr(pre, k)[:, None, :], K, axis=1) for k in ("dx", "dy")}   # (B, K, F)
     H = np.zeros((C, S, revolutions))
     R = np.zeros((C, S, revolutions))
+    # learned controllers sharing one recipe and codebook classify all their arms in one call
+    shared: dict[tuple[int, int], list[int]] = {}
+    for i, c in enumerate(ctrls):
+        if isinstance(c, ClusterPolicy):
+            shared.setdefault((id(c.spec), id(c.codebook)), []).append(i)
+    alone = [i for i in range(C) if not any(i in g for g in shared.values())]
     for t in range(revolutions):
         radius = np.empty(C * S)
-        for i, c in enumerate(ctrls):
-            rows = slice(i * S, (i + 1) * S)
-            radius[rows] = c.radii({k: v[rows, K - c.history:] for k, v in hist.items()}, t)
+        for idx in shared.values():
+            c0 = ctrls[idx[0]]
+            assert isinstance(c0, ClusterPolicy)
+            rows = np.concatenate([np.arange(i * S, (i + 1) * S) for i in idx])
+            st = c0.states({k: v[rows, K - c0.history:] for k, v in hist.items()})
+            for j, i in enumerate(idx):
+                radius[i * S:(i + 1) * S] = np.asarray(ctrls[i].radius_of_state, dtype=float)[st[j * S:(j + 1) * S]]
+        for i in alone:
+            c = ctrls[i]
+            sl = slice(i * S, (i + 1) * S)
+            radius[sl] = c.radii({k: v[sl, K - c.history:] for k, v in hist.items()}, t)
         rev = env.step(radius)
         for k in ("dx", "dy"):
             hist[k] = np.concatenate([hist[k][:, 1:], getattr(rev, k)[:, None, :]], axis=1)
@@ -1175,6 +1178,10 @@ def sim_settings(stage: str, params: dict[str, Any]) -> SimSettings:
     except ValueError as e:
         name = "frame_hz" if "frame" in str(e) and "leaves" in str(e) else "jitter_ms"
         raise ParamError(f"stage '{stage}': parameter '{name}': {e}") from None
+    tick = 1.0 / timing.frame_hz
+    if p["dt"] > tick:
+        raise ParamError(f"stage '{stage}': parameter 'dt' = {p['dt']:g} s exceeds the frame interval {tick:g} s "
+                         "(every frame is an integration boundary, so no step could be that long)")
     return SimSettings(arm, with_overrides(CameraParams(), p["camera"]), timing, float(p["dt"]))
 
 
