@@ -126,11 +126,13 @@ _C = (-0.5, 1.0 / 24, -1.0 / 720, 1.0 / 40320, -1.0 / 3628800, 1.0 / 479001600, 
 _S3, _S5, _S7, _S9, _S11, _S13, _S15 = _S
 _C2, _C4, _C6, _C8, _C10, _C12, _C14, _C16 = _C
 _TWO_OVER_PI = 2.0 / math.pi
+# fast-math flags without nnan / ninf: NaN and inf keep their meaning, which the divergence checks need
+_FAST = {"contract", "arcp", "nsz", "afn", "reassoc"}
 _PIO2_HI = 1.5707963267341256e+00
 _PIO2_LO = 6.077100506506192e-11
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=_FAST, inline="always")
 def _sincos(x: float) -> tuple[float, float]:  # pragma: no cover - numba
     q = math.floor(x * _TWO_OVER_PI + 0.5)
     r = (x - q * _PIO2_HI) - q * _PIO2_LO
@@ -146,15 +148,16 @@ def _sincos(x: float) -> tuple[float, float]:  # pragma: no cover - numba
     return sn, cs
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=_FAST, inline="always")
 def _accel_fast(th: float, ph: float, thd: float, phd: float, ax: float, ay: float, il: float, g: float,
-                delta: float) -> tuple[float, float]:  # pragma: no cover - numba
+                delta: float) -> tuple[float, float, float, float]:  # pragma: no cover - numba
+    """(theta'', phi'', cos theta cos phi, cos phi) at the given state."""
     sth, cth = _sincos(th)
     sph, cph = _sincos(ph)
     icph = 1.0 / cph
     thdd = 2.0 * thd * phd * sph * icph - (ax * cth + g * sth) * icph * il - delta * thd
     phdd = -thd * thd * cph * sph + (ax * sth * sph - ay * cph) * il - g * il * cth * sph - delta * phd
-    return thdd, phdd
+    return thdd, phdd, cth * cph, cph
 
 
 
@@ -254,13 +257,13 @@ def _rk4_segment(y: np.ndarray, T: float, dt: float, r: float, w: float, psi0: f
         s0, c0 = _sincos(p0)
         s1, c1 = _sincos(p0 + w * h2)
         s2, c2 = _sincos(p0 + w * h)
-        a1, b1 = _accel_fast(th, ph, thd, phd, -A * c0, -A * s0, il, g, delta)
-        a2, b2 = _accel_fast(th + h2 * thd, ph + h2 * phd, thd + h2 * a1, phd + h2 * b1, -A * c1, -A * s1, il, g,
-                             delta)
-        a3, b3 = _accel_fast(th + h2 * thd + h2 * h2 * a1, ph + h2 * phd + h2 * h2 * b1, thd + h2 * a2, phd + h2 * b2,
-                             -A * c1, -A * s1, il, g, delta)
-        a4, b4 = _accel_fast(th + h * thd + h * h2 * a2, ph + h * phd + h * h2 * b2, thd + h * a3, phd + h * b3,
-                             -A * c2, -A * s2, il, g, delta)
+        a1, b1, _, _ = _accel_fast(th, ph, thd, phd, -A * c0, -A * s0, il, g, delta)
+        a2, b2, _, _ = _accel_fast(th + h2 * thd, ph + h2 * phd, thd + h2 * a1, phd + h2 * b1, -A * c1, -A * s1, il,
+                                   g, delta)
+        a3, b3, _, _ = _accel_fast(th + h2 * thd + h2 * h2 * a1, ph + h2 * phd + h2 * h2 * b1, thd + h2 * a2,
+                                   phd + h2 * b2, -A * c1, -A * s1, il, g, delta)
+        a4, b4, _, _ = _accel_fast(th + h * thd + h * h2 * a2, ph + h * phd + h * h2 * b2, thd + h * a3,
+                                   phd + h * b3, -A * c2, -A * s2, il, g, delta)
         th = th + h * (thd + h / 6.0 * (a1 + a2 + a3))
         ph = ph + h * (phd + h / 6.0 * (b1 + b2 + b3))
         thd = thd + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
@@ -419,9 +422,10 @@ def circle_segments(schedule: Sequence[float], arm: ArmParams | None = None, spl
 _CHUNK = 64
 
 
-@njit(cache=True, fastmath=True, parallel=True)
+@njit(cache=True, fastmath=_FAST, parallel=True)
 def _grid_kernel(r: np.ndarray, w: np.ndarray, n_per_circle: int, n_circles: int, n_avg: int, l: float, g: float,
-                 delta: float, out: np.ndarray, status: np.ndarray) -> None:  # pragma: no cover - numba
+                 delta: float, out: np.ndarray, final: np.ndarray,
+                 extremes: np.ndarray) -> None:  # pragma: no cover - numba
     B = r.size
     n_chunks = (B + _CHUNK - 1) // _CHUNK
     il = 1.0 / l
@@ -439,7 +443,8 @@ def _grid_kernel(r: np.ndarray, w: np.ndarray, n_per_circle: int, n_circles: int
         sr = np.empty(m)
         dt = np.empty(m)
         hsum = np.zeros(m)
-        bad = np.zeros(m)
+        rmax = np.zeros(m)
+        cmin = np.ones(m)
         for j in range(m):
             b = lo + j
             phd[j] = -r[b] * w[b] * il  # the support starts circling: velocity (0, r w) from rest
@@ -450,6 +455,8 @@ def _grid_kernel(r: np.ndarray, w: np.ndarray, n_per_circle: int, n_circles: int
         n_total = n_per_circle * n_circles
         n_first_avg = n_total - n_avg * n_per_circle
         for k in range(n_total):
+            # weight of a step's height in the average: the heights at the start of the last n_avg circles' steps
+            wk = l if k >= n_first_avg else 0.0
             for j in range(m):
                 h = dt[j]
                 h2 = 0.5 * h
@@ -464,13 +471,14 @@ def _grid_kernel(r: np.ndarray, w: np.ndarray, n_per_circle: int, n_circles: int
                 y0 = ph[j]
                 u0 = thd[j]
                 v0 = phd[j]
-                a1, b1 = _accel_fast(x0, y0, u0, v0, -a * c0, -a * s0, il, g, delta)
-                a2, b2 = _accel_fast(x0 + h2 * u0, y0 + h2 * v0, u0 + h2 * a1, v0 + h2 * b1, -a * c1, -a * s1, il, g,
-                                     delta)
-                a3, b3 = _accel_fast(x0 + h2 * u0 + h2 * h2 * a1, y0 + h2 * v0 + h2 * h2 * b1, u0 + h2 * a2,
-                                     v0 + h2 * b2, -a * c1, -a * s1, il, g, delta)
-                a4, b4 = _accel_fast(x0 + h * u0 + h * h2 * a2, y0 + h * v0 + h * h2 * b2, u0 + h * a3, v0 + h * b3,
-                                     -a * c2, -a * s2, il, g, delta)
+                # cc = cos theta cos phi and cy = cos phi at the step's start state
+                a1, b1, cc, cy = _accel_fast(x0, y0, u0, v0, -a * c0, -a * s0, il, g, delta)
+                a2, b2, _, _ = _accel_fast(x0 + h2 * u0, y0 + h2 * v0, u0 + h2 * a1, v0 + h2 * b1, -a * c1, -a * s1,
+                                           il, g, delta)
+                a3, b3, _, _ = _accel_fast(x0 + h2 * u0 + h2 * h2 * a1, y0 + h2 * v0 + h2 * h2 * b1, u0 + h2 * a2,
+                                           v0 + h2 * b2, -a * c1, -a * s1, il, g, delta)
+                a4, b4, _, _ = _accel_fast(x0 + h * u0 + h * h2 * a2, y0 + h * v0 + h * h2 * b2, u0 + h * a3,
+                                           v0 + h * b3, -a * c2, -a * s2, il, g, delta)
                 x1 = x0 + h * (u0 + h / 6.0 * (a1 + a2 + a3))
                 y1 = y0 + h * (v0 + h / 6.0 * (b1 + b2 + b3))
                 u1 = u0 + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
@@ -481,20 +489,18 @@ def _grid_kernel(r: np.ndarray, w: np.ndarray, n_per_circle: int, n_circles: int
                 phd[j] = v1
                 c[j] = c2
                 s[j] = s2
-                sx, cx = _sincos(x1)
-                sy, cy = _sincos(y1)
-                if k >= n_first_avg:
-                    hsum[j] += l * (1.0 - cx * cy)
-                # branch-free divergence flags (keeps the loop vectorisable)
-                bad[j] += (abs(u1) > _RATE_MAX) + (abs(v1) > _RATE_MAX) + (abs(cy) < _COS_MIN)
+                hsum[j] += wk * (1.0 - cc)
+                # running extremes, branch-free (keeps the loop vectorisable); checked after the kernel
+                rmax[j] = max(rmax[j], max(abs(u1), abs(v1)))
+                cmin[j] = min(cmin[j], abs(cy))
         for j in range(m):
             out[lo + j] = hsum[j] / (n_avg * n_per_circle)
-            st = 0
-            if not (bad[j] == 0.0):  # also catches NaN
-                st = 1
-            if not (abs(thd[j]) < _RATE_MAX and abs(phd[j]) < _RATE_MAX):
-                st = 1
-            status[lo + j] = st
+            final[lo + j, 0] = th[j]
+            final[lo + j, 1] = ph[j]
+            final[lo + j, 2] = thd[j]
+            final[lo + j, 3] = phd[j]
+            extremes[lo + j, 0] = rmax[j]
+            extremes[lo + j, 1] = cmin[j]
 
 
 def _grid_steps(omega_hz: np.ndarray, dt: float) -> int:
@@ -507,7 +513,7 @@ def circle_grid_heights(radius_m: np.ndarray, omega_hz: np.ndarray, *, n_circles
     every (radius, frequency) pair (flat arrays of one shape), in one SIMD batch (Fig. 7.6).
 
     Every pendulum takes the same number of RK4 steps per circle, ceil(longest period / dt), so each
-    step is <= dt; the mean is over the integrator steps (as in the thesis).
+    step is <= dt; the mean is over the integrator steps (as in the thesis: the state at each step's start).
     """
     arm = arm or ArmParams()
     r = np.ascontiguousarray(radius_m, dtype=np.float64).ravel()
@@ -521,9 +527,12 @@ def circle_grid_heights(radius_m: np.ndarray, omega_hz: np.ndarray, *, n_circles
     if not 1 <= n_avg <= n_circles:
         raise ValueError(f"need 1 <= n_avg <= n_circles, got {n_avg}, {n_circles}")
     out = np.empty(r.size)
-    status = np.zeros(r.size, dtype=np.int64)
+    final = np.empty((r.size, 4))
+    extremes = np.empty((r.size, 2))
     _grid_kernel(r, 2.0 * np.pi * f, _grid_steps(f, dt), int(n_circles), int(n_avg), arm.l_m, arm.g, arm.delta,
-                 out, status)
+                 out, final, extremes)
+    status = np.where(~np.isfinite(final).all(axis=1) | ~np.isfinite(out) | ~(extremes[:, 0] < _RATE_MAX), 1,
+                      np.where(~(extremes[:, 1] > _COS_MIN), 2, 0))
     _status_error(status, dt)
     return out.reshape(np.shape(radius_m))
 
@@ -550,13 +559,13 @@ def circle_grid_heights_numpy(radius_m: np.ndarray, omega_hz: np.ndarray, *, n_c
     total = n * n_circles
     for k in range(total):
         t = k * h
+        if k >= total - n_avg * n:  # the height at the start of each step of the averaged circles
+            hsum += l * (1.0 - np.cos(y[0]) * np.cos(y[1]))
         k1 = f(y, t)
         k2 = f(y + 0.5 * h * k1, t + 0.5 * h)
         k3 = f(y + 0.5 * h * k2, t + 0.5 * h)
         k4 = f(y + h * k3, t + h)
         y = y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        if k >= total - n_avg * n:
-            hsum += l * (1.0 - np.cos(y[0]) * np.cos(y[1]))
     if not np.all(np.isfinite(y)):
         raise IntegrationError(f"the RK4 integration diverged with dt = {dt:g} s", "dt")
     return (hsum / (n_avg * n)).reshape(np.shape(radius_m))
