@@ -78,7 +78,7 @@ def run(quick: bool = False) -> list[Section]:
     import numba
 
     reps = 3 if quick else REPEATS
-    rows = []
+    rows: list[list[object]] = []
     single = {}
     for kind, label in (("rk4", "RK4 kernel, dt = 5 ms"), ("ivp", "scipy solve_ivp RK45, rtol 1e-3 (default)")):
         m = measure("bench.bench_pendulum:setup_single", {"kind": kind, "n_rev": 20 if quick else 100},
@@ -93,7 +93,7 @@ def run(quick: bool = False) -> list[Section]:
              "at the revolution ends (first 20) against DOP853 at rtol 1e-12.\n\n"
              + md_table(["integrator", "simulated s", "median ms", "x real time", "error (rad)", "target"], rows)
              + f"\n\nRK4 kernel / solve_ivp speed ratio in this run: {ratio:.0f}x.")
-    grows = []
+    grows: list[list[object]] = []
     res = {}
     for kind, label in (("simd", "SIMD numba batch"), ("numpy", "plain numpy RK4 batch")):
         m = measure("bench.bench_pendulum:setup_grid", {"kind": kind, "quick": quick}, repeats=reps, warmup=1)
@@ -101,10 +101,11 @@ def run(quick: bool = False) -> list[Section]:
         rate = m.info["sim_s"] / m.median
         grows.append([label, m.info["n"], fmt(m.info["sim_s"]), fmt(m.median), fmt(rate),
                       "" if kind == "numpy" else (">= 1e5: " + ("met" if rate >= 1e5 else "MISSED"))])
+    threads = getattr(numba.config, "NUMBA_NUM_THREADS", "?")
     agree = abs(res["simd"].info["h_sum_mm"] - res["numpy"].info["h_sum_mm"]) / max(res["numpy"].info["n"], 1)
     body2 = (f"The Fig. 7.6 grid as one batch (dt <= {DT:g} s, 9 circles from rest, mean height over the last), "
              "`circle_grid_heights` (inlined polynomial sin/cos so the batch loop vectorises, `prange` over chunks of "
-             f"64 pendulums, numba threads: {numba.config.NUMBA_NUM_THREADS}) vs `circle_grid_heights_numpy`.\n\n"
+             f"64 pendulums, numba threads: {threads}) vs `circle_grid_heights_numpy`.\n\n"
              + md_table(["implementation", "pendulums", "pendulum-s", "median s", "pendulum-s per wall-s", "target"],
                         grows)
              + f"\n\nSpeed-up over numpy in this run: {res['numpy'].median / res['simd'].median:.0f}x; mean |h| "

@@ -887,13 +887,13 @@ class ArmEnv:
         t_rest[:, -1] += rem
         psi_cap = psi_j + w * t_cap
         psi_end = psi_cap + w * t_rest
-        seg = np.empty((B, F, 3, 5))
-        seg[:, :, :, 1] = r[:, None, None]
-        seg[:, :, :, 2] = w
-        seg[:, :, 0, 0], seg[:, :, 0, 3], seg[:, :, 0, 4] = t_cap, psi_j, moving
-        seg[:, :, 1, 0], seg[:, :, 1, 3], seg[:, :, 1, 4] = t_rest, psi_cap, moving
-        seg[:, :, 2, 0], seg[:, :, 2, 3], seg[:, :, 2, 4] = delay, psi_end, HOLD
-        seg = seg.reshape(B, 3 * F, 5)
+        seg4 = np.empty((B, F, 3, 5))
+        seg4[:, :, :, 1] = r[:, None, None]
+        seg4[:, :, :, 2] = w
+        seg4[:, :, 0, 0], seg4[:, :, 0, 3], seg4[:, :, 0, 4] = t_cap, psi_j, moving
+        seg4[:, :, 1, 0], seg4[:, :, 1, 3], seg4[:, :, 1, 4] = t_rest, psi_cap, moving
+        seg4[:, :, 2, 0], seg4[:, :, 2, 3], seg4[:, :, 2, 4] = delay, psi_end, HOLD
+        seg = seg4.reshape(B, 3 * F, 5)
         tick_len = t_cap + t_rest + delay
         t_rel = np.cumsum(tick_len, axis=1) - tick_len + t_cap   # capture times from the revolution start
         clock = tick_len.sum(axis=1)
@@ -1106,7 +1106,9 @@ def run_closed_loop(controllers: Sequence[Controller], seeds: Sequence[int], rev
             rows = np.concatenate([np.arange(i * S, (i + 1) * S) for i in idx])
             st = c0.states({k: v[rows, K - c0.history:] for k, v in hist.items()})
             for j, i in enumerate(idx):
-                radius[i * S:(i + 1) * S] = np.asarray(ctrls[i].radius_of_state, dtype=float)[st[j * S:(j + 1) * S]]
+                ci = ctrls[i]
+                assert isinstance(ci, ClusterPolicy)
+                radius[i * S:(i + 1) * S] = np.asarray(ci.radius_of_state, dtype=np.float64)[st[j * S:(j + 1) * S]]
         for i in alone:
             c = ctrls[i]
             sl = slice(i * S, (i + 1) * S)

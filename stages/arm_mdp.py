@@ -94,8 +94,8 @@ def arm_mdp(trace: pl.DataFrame, *, height: str, costs: dict) -> dict:
     sd = np.sqrt(np.maximum(sq - h_next ** 2, 0.0))
     n_state = np.bincount(s, minlength=S)
     h_state = np.array([h[s == i].mean() if n_state[i] else np.nan for i in range(S)])
-    rows = {"state": [], "action": [], "n_state": [], "h_state": [], "n": [], "h_next": [], "h_next_std": [],
-            "cost": []}
+    rows: dict[str, list[Any]] = {k: [] for k in ("state", "action", "n_state", "h_state", "n", "h_next",
+                                                  "h_next_std", "cost")}
     for i in range(S):
         for a, lab in enumerate(labels):
             rows["state"].append(i)

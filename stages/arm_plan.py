@@ -34,15 +34,16 @@ def mdp_arrays(model: Any, states: pl.DataFrame) -> tuple[np.ndarray, np.ndarray
     h_state = np.full(S, np.nan)
     idx = {a: i for i, a in enumerate(labels)}
     for r in states.iter_rows(named=True):
-        s, a = int(r["state"]), idx.get(r["action"])
-        if a is None or not 0 <= s < S:
-            raise InputError(f"states: row (state {s}, action {r['action']!r}) is not in the model")
+        si, ai = int(r["state"]), idx.get(r["action"])
+        if ai is None or not 0 <= si < S:
+            raise InputError(f"states: row (state {si}, action {r['action']!r}) is not in the model")
         if r["h_next"] is not None:
-            H[s, a] = r["h_next"]
-        cost[a] = r["cost"]
+            H[si, ai] = r["h_next"]
+        cost[ai] = r["cost"]
         if r["h_state"] is not None:
-            h_state[s] = r["h_state"]
+            h_state[si] = r["h_state"]
     P = m.T.copy()
+    assert m.experienced is not None
     av = m.experienced.T.copy()
     if np.any(av & np.isnan(H)):
         raise InputError("states: an experienced (state, action) has no successor height")

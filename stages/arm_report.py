@@ -35,6 +35,12 @@ from statemerge.schemas.trace import TRACE
 THESIS_ARMPOLICY = "a if H < 20.83; b if H < 27.33; a if H < 30.53; else b (thesis Algorithm 4, alpha = 0.5, quoted)"
 
 
+def _mean(series: pl.Series) -> float:
+    """The mean of a numeric column as a float."""
+    v = series.mean()
+    return float(v) if isinstance(v, int | float) else float("nan")
+
+
 def _label(coords: dict[str, Any]) -> str:
     parts = []
     for k, v in sorted(coords.items()):
@@ -73,7 +79,7 @@ def _example() -> tuple[dict[str, Any], dict[str, Any]]:
     rng = np.random.default_rng(0)
 
     def ev(names: list[str], kind: str, alpha: float | None) -> pl.DataFrame:
-        rows = {k: [] for k in ARM_EVAL.arrow.names}
+        rows: dict[str, list[Any]] = {k: [] for k in ARM_EVAL.arrow.names}
         for i, n in enumerate(names):
             for s in (1, 2):
                 rows["controller"].append(n)
@@ -164,7 +170,7 @@ def arm_report(learned: list[Item], baselines: pl.DataFrame, policies: list[Item
     # --- per feature: Table 7.1 and the alpha comparison --------------------------------------
     side: list[dict[str, Any]] = []
     grid = np.linspace(0.0, 1.0, 101)
-    base_lines = {c: (g["H_mean"].mean(), g["C_mean"].mean()) for (c,), g in the16.group_by(["controller"])}
+    base_lines = {c: (_mean(g["H_mean"]), _mean(g["C_mean"])) for (c,), g in the16.group_by(["controller"])}
     for feat in features:
         lf = lrows.filter(pl.col("_feature") == feat)
         pf = pols.filter(pl.col("_feature") == feat) if pols.height else pols
@@ -183,7 +189,7 @@ def arm_report(learned: list[Item], baselines: pl.DataFrame, policies: list[Item
             iv = _intervals_text(pa_.filter(pl.col("group") == groups[0])) if groups else "-"
             rm = float(Ra.mean())
             rel = abs(r_hat - rm) / abs(rm) if rm else np.inf
-            lines.append(f"| {a:g} | {iv} | {la['H_mean'].mean():.2f} | {la['C_mean'].mean():.2f} | {rm:.3f} | "
+            lines.append(f"| {a:g} | {iv} | {_mean(la['H_mean']):.2f} | {_mean(la['C_mean']):.2f} | {rm:.3f} | "
                          f"{Ra.std(ddof=1) if Ra.size > 1 else 0:.3f} | {r_hat:.3f} | {100 * rel:.1f} % | "
                          f"{'yes' if rel <= 0.05 else 'no'} |")
         lines.append("")
@@ -192,7 +198,7 @@ def arm_report(learned: list[Item], baselines: pl.DataFrame, policies: list[Item
             continue
         Ra = R(la, alpha)
         best = best16.row(0, named=True) if best16.height else None
-        H_l, C_l = la["H_mean"].mean(), la["C_mean"].mean()
+        H_l, C_l = _mean(la["H_mean"]), _mean(la["C_mean"])
         learned_line = H_l - grid * C_l
         best_base = np.max(np.stack([h - grid * c for h, c in base_lines.values()]), axis=0) if base_lines else grid
         dom = grid[learned_line >= best_base]
@@ -235,7 +241,7 @@ def arm_report(learned: list[Item], baselines: pl.DataFrame, policies: list[Item
     f13 = MplFigure(figsize=(8, 5.5))
     ax = f13.add_subplot(1, 1, 1)
     for (c,), g in sorted(the16.group_by(["controller"]), key=lambda p: str(p[0][0])):
-        h, cc = g["H_mean"].mean(), g["C_mean"].mean()
+        h, cc = _mean(g["H_mean"]), _mean(g["C_mean"])
         ls = ":" if g["kind"][0] == "open_loop" else "--"
         ax.plot(grid, h - grid * cc, ls, lw=0.9, color="0.45" if ls == ":" else "tab:blue", alpha=0.8)
         ax.annotate(str(c).replace("open loop ", "").replace("threshold ", "T="), (1.0, h - cc), fontsize=6)
@@ -244,7 +250,7 @@ def arm_report(learned: list[Item], baselines: pl.DataFrame, policies: list[Item
         la = lf.filter(pl.col("alpha") == alpha)
         col = ["tab:red", "tab:green", "tab:purple"][i % 3]
         if la.height:
-            ax.plot(grid, la["H_mean"].mean() - grid * la["C_mean"].mean(), "-", lw=2, color=col,
+            ax.plot(grid, _mean(la["H_mean"]) - grid * _mean(la["C_mean"]), "-", lw=2, color=col,
                     label=f"learned alpha={alpha:g} ({feat})")
         pts = lf.group_by("alpha").agg((pl.col("H_mean") - pl.col("alpha") * pl.col("C_mean")).mean().alias("R")) \
             .sort("alpha")
