@@ -125,13 +125,14 @@ def _example() -> tuple[dict[str, Any], dict[str, Any]]:
         Param("alpha", float, default=0.5, ge=0.0, doc="the cost multiplier of the headline comparison (thesis 7.6)"),
         Param("height", str, default="H_mean", doc="the exploration trace's height column (Fig. 7.12)"),
         Param("feature_axis", str, default="feature", doc="the sweep axis naming the feature choice"),
+        Param("path_feature", str, default="mean_h", doc="the feature choice whose sample path Fig. 7.10 shows"),
     ],
     outputs={"table": Text(suffix=".md"), "fig_7_13": Figure(), "fig_7_12": Figure(), "fig_7_10": Figure(),
              "rows": Table(ARM_EVAL)},
     example=_example,
 )
 def arm_report(learned: list[Item], baselines: pl.DataFrame, policies: list[Item], explore: list[Item],
-               paths: list[Item], *, alpha: float, height: str, feature_axis: str) -> dict:
+               paths: list[Item], *, alpha: float, height: str, feature_axis: str, path_feature: str) -> dict:
     """Table 7.1, the alpha = 0.5 comparison with the 16 baselines, Figs. 7.10, 7.12 and 7.13."""
     from matplotlib.figure import Figure as MplFigure
 
@@ -237,6 +238,20 @@ def arm_report(learned: list[Item], baselines: pl.DataFrame, policies: list[Item
         lines += ["", "Thesis 7.5 (quoted): the raw 16-D embedding gave a wrong policy (b in the resting state's "
                   "cluster); the mean-H feature gave a threshold policy.", ""]
 
+    # --- R against alpha (the numbers behind Fig. 7.13) --------------------------------------------
+    alphas_t = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
+    lines += ["## R = H - alpha C against alpha (Fig. 7.13's lines; means over the runs)", "",
+              "| controller | " + " | ".join(f"{a:g}" for a in alphas_t) + " |", "|---|" + "---|" * len(alphas_t)]
+    table_rows = [(str(c), _mean(g["H_mean"]), _mean(g["C_mean"])) for (c,), g in base.group_by(["controller"],
+                                                                                                 maintain_order=True)]
+    for feat in features:
+        la = lrows.filter((pl.col("_feature") == feat) & (pl.col("alpha") == alpha))
+        if la.height:
+            table_rows.append((f"**learned alpha={alpha:g} ({feat})**", _mean(la["H_mean"]), _mean(la["C_mean"])))
+    for name, h_, c_ in table_rows:
+        lines.append(f"| {name} | " + " | ".join(f"{h_ - a * c_:.2f}" for a in alphas_t) + " |")
+    lines.append("")
+
     # --- Fig. 7.13 -----------------------------------------------------------------------------
     f13 = MplFigure(figsize=(8, 5.5))
     ax = f13.add_subplot(1, 1, 1)
@@ -282,13 +297,14 @@ def arm_report(learned: list[Item], baselines: pl.DataFrame, policies: list[Item
 
     # --- Fig. 7.10 -----------------------------------------------------------------------------
     f10 = MplFigure(figsize=(8, 4))
-    if paths:
-        pv = paths[0].value.filter(pl.col("controller") == f"learned alpha={alpha:g}")
+    pick = [it for it in paths if _coord(it.coords, feature_axis) == path_feature] or paths
+    if pick:
+        pv = pick[0].value.filter(pl.col("controller") == f"learned alpha={alpha:g}")
         if pv.height:
             a1 = f10.add_subplot(2, 1, 1)
             a1.step(pv["revolution"], (pv["radius_mm"] > 0).cast(pl.Int32), where="post")
             a1.set_ylabel("a (1) / b (0)")
-            a1.set_title(f"Fig. 7.10 (simulated): learned alpha={alpha:g} policy, {_label(paths[0].coords)}",
+            a1.set_title(f"Fig. 7.10 (simulated): learned alpha={alpha:g} policy, {_label(pick[0].coords)}",
                          fontsize=9)
             a2 = f10.add_subplot(2, 1, 2)
             a2.plot(pv["revolution"], pv["H"], lw=0.8)
