@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["PolicyResult", "limiting_matrix", "evaluate_policy", "evaluate_unichain", "policy_iteration",
-           "brute_force", "mean_by_state_action", "policy_intervals", "MultichainError"]
+           "brute_force", "mean_by_state_action", "policy_intervals", "MultichainError", "IntervalModel",
+           "interval_mdp", "joint_boundaries"]
 
 
 class MultichainError(ValueError):
@@ -202,3 +203,101 @@ def policy_intervals(centers: np.ndarray, actions: np.ndarray) -> list[tuple[flo
             out.append((float(lo), float(hi), int(a[i])))
             lo = hi
     return out
+
+
+# --- stretch: state boundaries chosen together with the policy (end of thesis 7.6) ----------------
+
+@dataclass
+class IntervalModel:
+    """An MDP over intervals of a 1-D feature: bounds (m,) sorted, P (A, S, S), R (S, A), available (S, A),
+    the state of every step (N,), s0."""
+
+    bounds: np.ndarray
+    P: np.ndarray
+    R: np.ndarray
+    available: np.ndarray
+    states: np.ndarray
+    s0: int
+
+
+def interval_mdp(h: np.ndarray, act: np.ndarray, transitions_at: np.ndarray, bounds: np.ndarray, cost: np.ndarray,
+                 alpha: float, s0: int | None = None) -> IntervalModel:
+    """Count the MDP whose states are the intervals of ``h`` cut at ``bounds``: transitions t -> t + 1 for t in
+    ``transitions_at`` (act[t] >= 0), R(s, a) = mean h[t + 1] - alpha cost[a].  A state left by no transition is
+    absorbing, earning its own mean h.  s0 = the state of step 0 unless given."""
+    b = np.sort(np.asarray(bounds, dtype=float))
+    st = np.searchsorted(b, h, side="right")
+    S, A = b.size + 1, cost.size
+    t = np.asarray(transitions_at, dtype=np.int64)
+    P = np.zeros((A, S, S))
+    np.add.at(P, (act[t], st[t], st[t + 1]), 1.0)
+    mean, cnt = mean_by_state_action(st[t], act[t], h[t + 1], S, A)
+    av = cnt > 0
+    rows = P.sum(axis=2, keepdims=True)
+    P = np.divide(P, rows, out=np.zeros_like(P), where=rows > 0)
+    R = np.where(av, np.nan_to_num(mean), 0.0) - alpha * cost[None, :]
+    for s in np.flatnonzero(~av.any(axis=1)):
+        av[s] = True
+        P[:, s, :] = 0.0
+        P[:, s, s] = 1.0
+        own = h[st == s]
+        R[s] = (own.mean() if own.size else 0.0) - alpha * cost
+    return IntervalModel(b, P, R, av, st, int(st[0]) if s0 is None else int(s0))
+
+
+def joint_boundaries(h: np.ndarray, act: np.ndarray, cost: np.ndarray, alpha: float, init_bounds: np.ndarray, *,
+                     candidates: np.ndarray, folds: np.ndarray | None = None, sweeps: int = 4, seed: int = 0
+                     ) -> tuple[IntervalModel, PolicyResult, float, int]:
+    """Choose interval boundaries of a 1-D feature together with the policy, by coordinate ascent from
+    ``init_bounds`` (e.g. the midpoints between sorted k-means centres) over ``candidates``.
+
+    The score of a set of boundaries is the average reward from s0 of the policy-iteration policy,
+    cross-validated when ``folds`` (N - 1,) labels each transition t -> t + 1 with a fold: the policy is
+    planned on the other folds' counts and evaluated on this fold's, averaged over folds (the in-sample
+    gain rewards boundaries that only fit noise); without folds, the in-sample gain.  Returns the model
+    and policy on all transitions with the chosen boundaries, the final score and the sweeps made.
+    """
+    h = np.asarray(h, dtype=float)
+    act = np.asarray(act, dtype=np.int64)
+    ok = np.flatnonzero(act[:-1] >= 0)
+    fold_ids = [] if folds is None else sorted(set(np.asarray(folds)[ok].tolist()))
+
+    def score(bounds: np.ndarray) -> float:
+        if not fold_ids:
+            m = interval_mdp(h, act, ok, bounds, cost, alpha)
+            return policy_iteration(m.P, m.R, m.s0, available=m.available, seed=seed).gain_s0
+        total = 0.0
+        for f in fold_ids:
+            ev = ok[np.asarray(folds)[ok] == f]
+            fit = ok[np.asarray(folds)[ok] != f]
+            mf = interval_mdp(h, act, fit, bounds, cost, alpha)
+            pol = policy_iteration(mf.P, mf.R, mf.s0, available=mf.available, seed=seed).policy.copy()
+            me = interval_mdp(h, act, ev, bounds, cost, alpha, s0=mf.s0)
+            for s in range(pol.size):  # an action this fold never tried there: its tried one
+                if not me.available[s, pol[s]]:
+                    pol[s] = int(np.flatnonzero(me.available[s])[0])
+            g, _ = evaluate_policy(me.P, me.R, pol, me.s0)
+            total += float(g[me.s0])
+        return total / len(fold_ids)
+
+    b = np.sort(np.asarray(init_bounds, dtype=float))
+    cand = np.unique(np.asarray(candidates, dtype=float))
+    best = score(b)
+    done = 0
+    for _ in range(sweeps):
+        done += 1
+        improved = False
+        for i in range(b.size):
+            for v in cand:
+                trial = b.copy()
+                trial[i] = v
+                if np.unique(trial).size < trial.size:
+                    continue
+                sc = score(np.sort(trial))
+                if sc > best + 1e-9:
+                    best, b, improved = sc, np.sort(trial), True
+        if not improved:
+            break
+    m = interval_mdp(h, act, ok, b, cost, alpha)
+    res = policy_iteration(m.P, m.R, m.s0, available=m.available, seed=seed)
+    return m, res, best, done

@@ -6,7 +6,9 @@ ARM_STATES, one row per (state, action) of the learned MDP (its transitions are 
   px), n int32 (transitions from the state under the action), h_next / h_next_std float64 (mean / sd of
   H over the next steps of those transitions, px; null if none), cost float64 (C(a)).
 ARM_POLICY, one row per (alpha, state): alpha, state, action (string), h_state, gain (R_hat = the
-  policy's average reward from the initial state s0), V (V(s0) = 0), s0 int32, iterations int32.
+  policy's average reward from the initial state s0), V (V(s0) = 0), s0 int32, iterations int32, lo / hi
+  (when the states are intervals [lo, hi) of the height feature, as chosen by ``arm_joint``; null for
+  k-means states).
 ARM_EVAL, one row per (controller, seed) of a closed-loop run: controller (name), kind ("learned",
   "open_loop", "threshold", "reference"), alpha (the cost multiplier a learned policy was planned for;
   null otherwise), param (r in mm of an open-loop circle, Theta in px of a threshold; null otherwise),
@@ -51,6 +53,8 @@ ARM_POLICY = TableSchema(
         pa.field("V", pa.float64(), False),
         pa.field("s0", pa.int32(), False),
         pa.field("iterations", pa.int32(), False),
+        pa.field("lo", pa.float64(), True),
+        pa.field("hi", pa.float64(), True),
     ),
     doc="Average-reward optimal policy per cost multiplier alpha: action per state, predicted R_hat, V(s0) = 0.",
 )

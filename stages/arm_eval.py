@@ -23,6 +23,7 @@ from statemerge.algorithms.quantize import Codebook, KMeansQuantizer
 from statemerge.datasets.pendulum import (
     ClusterPolicy,
     IntegrationError,
+    IntervalPolicy,
     closed_loop_path,
     closed_loop_rows,
     integration_param_error,
@@ -52,8 +53,9 @@ def _example() -> tuple[dict[str, Any], dict[str, Any]]:
                                                "columns")})
     pol = pl.DataFrame({"alpha": [0.5] * 3, "state": [0, 1, 2], "action": ["a", "a", "b"],
                         "h_state": [1.5, 17.0, 27.5], "gain": [8.0] * 3, "V": [0.0, 1.0, 2.0], "s0": [0] * 3,
-                        "iterations": [2] * 3},
-                       schema_overrides={"state": pl.Int32, "s0": pl.Int32, "iterations": pl.Int32})
+                        "iterations": [2] * 3, "lo": [None] * 3, "hi": [None] * 3},
+                       schema_overrides={"state": pl.Int32, "s0": pl.Int32, "iterations": pl.Int32,
+                                         "lo": pl.Float64, "hi": pl.Float64})
     return ({"policy": pol, "codebook": cb.to_table(), "spec": spec_t},
             {"revolutions": 6, "seeds": [1, 2]})
 
@@ -67,7 +69,9 @@ def spec_from_table(spec: pl.DataFrame) -> FeatureSpec:
 @stage(
     name="arm_eval",
     kind="evaluation",
-    inputs={"policy": Input(ARM_POLICY), "codebook": Input(CODEBOOK), "spec": Input(FEATURE_SPEC)},
+    inputs={"policy": Input(ARM_POLICY),
+            "codebook": Input(CODEBOOK, optional=True, doc="the quantizer's codebook (not needed for interval states)"),
+            "spec": Input(FEATURE_SPEC)},
     params=[
         *sim_params(),
         Param("revolutions", int, default=1000, ge=1, doc="revolutions per run (thesis: 1000)"),
@@ -78,24 +82,37 @@ def spec_from_table(spec: pl.DataFrame) -> FeatureSpec:
     outputs={"rows": Table(ARM_EVAL), "path": Table(ARM_PATH)},
     example=_example,
 )
-def arm_eval(policy: pl.DataFrame, codebook: pl.DataFrame, spec: pl.DataFrame, *, revolutions: int, seeds: list,
-             alphas: list, **sim: Any) -> dict:
+def arm_eval(policy: pl.DataFrame, codebook: pl.DataFrame | None, spec: pl.DataFrame, *, revolutions: int,
+             seeds: list, alphas: list, **sim: Any) -> dict:
     """Closed-loop runs of the learned policies (features -> codebook -> action) in the simulated arm."""
     st = sim_settings("arm_eval", sim)
     recipe = spec_from_table(spec)
-    try:
-        cb = Codebook.from_table(codebook)
-    except ValueError as e:
-        raise InputError(f"codebook: {e}") from None
+    intervals = "lo" in policy.columns and policy["lo"].null_count() == 0 and policy.height > 0
+    if intervals and recipe.norm_name + "_mean" not in recipe.stats:
+        raise InputError(f"spec: interval states need the {recipe.norm_name}_mean feature, the recipe has "
+                         f"{list(recipe.stats)}")
+    cb = None
+    if not intervals:
+        if codebook is None:
+            raise InputError("codebook: a policy over k-means states needs the quantizer's codebook")
+        try:
+            cb = Codebook.from_table(codebook)
+        except ValueError as e:
+            raise InputError(f"codebook: {e}") from None
     have = sorted(set(policy["alpha"].to_list()))
     run = have if not alphas else [float(a) for a in alphas]
     missing = [a for a in run if a not in have]
     if missing:
         raise ParamError(f"stage 'arm_eval': parameter 'alphas': the policy table has no alpha {missing[0]:g} "
                          f"(it has {have})")
-    ctrls = []
+    ctrls: list[Any] = []
     for a in run:
         p = policy.filter(pl.col("alpha") == a).sort("state")
+        if cb is None:
+            iv = tuple((float(lo), float(hi), st.arm.radius_a_m if ac == "a" else 0.0)
+                       for lo, hi, ac in zip(p["lo"].to_list(), p["hi"].to_list(), p["action"].to_list()))
+            ctrls.append(IntervalPolicy(name=f"learned alpha={a:g}", kind="learned", alpha=a, intervals=iv))
+            continue
         act = dict(zip(p["state"].to_list(), p["action"].to_list()))
         radius = tuple(st.arm.radius_a_m if act.get(s, "b") == "a" else 0.0 for s in range(cb.n_symbols))
         try:

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import polars as pl
+import pyarrow as pa
 
 from statemerge.algorithms.avg_reward import policy_iteration
 from statemerge.algorithms.pomdp import from_table
@@ -89,7 +90,7 @@ def arm_plan(model: pl.DataFrame, states: pl.DataFrame, *, alphas: list, seed: i
     P, H, cost, av, h_state, labels, s0 = mdp_arrays(model, states)
     S = P.shape[1]
     rows: dict[str, list[Any]] = {k: [] for k in ("alpha", "state", "action", "h_state", "gain", "V", "s0",
-                                                  "iterations")}
+                                                  "iterations", "lo", "hi")}
     for alpha in alphas:
         R = np.where(av, np.nan_to_num(H), 0.0) - float(alpha) * cost[None, :]
         res = policy_iteration(P, R, s0, available=av, seed=seed)
@@ -102,6 +103,6 @@ def arm_plan(model: pl.DataFrame, states: pl.DataFrame, *, alphas: list, seed: i
             rows["V"].append(float(res.V[s]))
             rows["s0"].append(s0)
             rows["iterations"].append(res.iterations)
-    return {"policy": pl.DataFrame(rows, schema={"alpha": pl.Float64, "state": pl.Int32, "action": pl.String,
-                                                 "h_state": pl.Float64, "gain": pl.Float64, "V": pl.Float64,
-                                                 "s0": pl.Int32, "iterations": pl.Int32})}
+            rows["lo"].append(None)
+            rows["hi"].append(None)
+    return {"policy": pa.table(rows, schema=ARM_POLICY.arrow)}

@@ -54,10 +54,20 @@ def _coord(coords: dict[str, Any], key: str) -> str:
 
 
 def _intervals_text(pol: pl.DataFrame) -> str:
-    p = pol.filter(pl.col("h_state").is_not_null()).sort("h_state")
-    if p.height == 0:
-        return "-"
-    iv = policy_intervals(p["h_state"].to_numpy(), np.array([0 if a == "a" else 1 for a in p["action"].to_list()]))
+    if "lo" in pol.columns and pol.height and pol["lo"].null_count() == 0:   # interval states: their own bounds
+        p = pol.sort("lo")
+        acts = [0 if a == "a" else 1 for a in p["action"].to_list()]
+        iv = []
+        for lo, hi, a in zip(p["lo"].to_list(), p["hi"].to_list(), acts):
+            if iv and iv[-1][2] == a:
+                iv[-1] = (iv[-1][0], hi, a)
+            else:
+                iv.append((lo, hi, a))
+    else:
+        p = pol.filter(pl.col("h_state").is_not_null()).sort("h_state")
+        if p.height == 0:
+            return "-"
+        iv = policy_intervals(p["h_state"].to_numpy(), np.array([0 if a == "a" else 1 for a in p["action"].to_list()]))
     parts = []
     for lo, hi, a in iv:
         lab = "ab"[a]
@@ -99,8 +109,10 @@ def _example() -> tuple[dict[str, Any], dict[str, Any]]:
     base = pl.concat([ev(["open loop r=0", "open loop r=10"], "open_loop", None),
                       ev(["threshold 5 px", "threshold 10 px"], "threshold", None)])
     pol = pl.DataFrame({"alpha": [0.5] * 3, "state": [0, 1, 2], "action": ["a", "b", "b"], "h_state": [2.0, 15.0, 25.0],
-                        "gain": [9.0] * 3, "V": [0.0, 1.0, 2.0], "s0": [0] * 3, "iterations": [2] * 3},
-                       schema_overrides={"state": pl.Int32, "s0": pl.Int32, "iterations": pl.Int32})
+                        "gain": [9.0] * 3, "V": [0.0, 1.0, 2.0], "s0": [0] * 3, "iterations": [2] * 3,
+                        "lo": [None] * 3, "hi": [None] * 3},
+                       schema_overrides={"state": pl.Int32, "s0": pl.Int32, "iterations": pl.Int32,
+                                         "lo": pl.Float64, "hi": pl.Float64})
     n = 12
     tr = pl.DataFrame({"episode": [0] * n, "step": list(range(n)), "t_ns": list(range(n)),
                        "action": ["a", "b"] * 5 + ["a", None], "obs": [None] * n, "reward": [None] * n,
@@ -120,7 +132,9 @@ def _example() -> tuple[dict[str, Any], dict[str, Any]]:
     kind="report",
     inputs={"learned": Input(ARM_EVAL, many=True), "baselines": Input(ARM_EVAL),
             "policies": Input(ARM_POLICY, many=True), "explore": Input(TRACE, many=True),
-            "paths": Input(ARM_PATH, many=True)},
+            "paths": Input(ARM_PATH, many=True),
+            "joint": Input(ARM_EVAL, many=True, optional=True, doc="rows of the arm_joint policies (stretch)"),
+            "joint_policies": Input(ARM_POLICY, many=True, optional=True)},
     params=[
         Param("alpha", float, default=0.5, ge=0.0, doc="the cost multiplier of the headline comparison (thesis 7.6)"),
         Param("height", str, default="H_mean", doc="the exploration trace's height column (Fig. 7.12)"),
@@ -132,7 +146,8 @@ def _example() -> tuple[dict[str, Any], dict[str, Any]]:
     example=_example,
 )
 def arm_report(learned: list[Item], baselines: pl.DataFrame, policies: list[Item], explore: list[Item],
-               paths: list[Item], *, alpha: float, height: str, feature_axis: str, path_feature: str) -> dict:
+               paths: list[Item], joint: list[Item] | None = None, joint_policies: list[Item] | None = None, *,
+               alpha: float, height: str, feature_axis: str, path_feature: str) -> dict:
     """Table 7.1, the alpha = 0.5 comparison with the 16 baselines, Figs. 7.10, 7.12 and 7.13."""
     from matplotlib.figure import Figure as MplFigure
 
@@ -142,6 +157,16 @@ def arm_report(learned: list[Item], baselines: pl.DataFrame, policies: list[Item
     pols = pl.concat([it.value.with_columns(pl.lit(_label(it.coords)).alias("group"),
                                             pl.lit(_coord(it.coords, feature_axis)).alias("_feature"))
                       for it in policies], how="vertical") if policies else pl.DataFrame()
+    jname = "mean_h, boundaries chosen with the policy (stretch)"
+    if joint:
+        jr = pl.concat([it.value.with_columns(pl.lit("joint, " + _label(it.coords)).alias("group"),
+                                              pl.lit(jname).alias("_feature")) for it in joint], how="vertical")
+        lrows = pl.concat([lrows, jr], how="vertical") if lrows.height else jr
+    if joint_policies:
+        jp = pl.concat([it.value.with_columns(pl.lit("joint, " + _label(it.coords)).alias("group"),
+                                              pl.lit(jname).alias("_feature")) for it in joint_policies],
+                       how="vertical")
+        pols = pl.concat([pols, jp], how="vertical") if pols.height else jp
     base = baselines
     the16 = base.filter(pl.col("kind").is_in(["open_loop", "threshold"]))
     features = sorted(set(lrows["_feature"].to_list())) if lrows.height else []
@@ -237,6 +262,12 @@ def arm_report(learned: list[Item], baselines: pl.DataFrame, policies: list[Item
                          f"{s['r_hat']:.3f} | {s['best']:.3f} | {s['dominates']} | {s['rest_action']} |")
         lines += ["", "Thesis 7.5 (quoted): the raw 16-D embedding gave a wrong policy (b in the resting state's "
                   "cluster); the mean-H feature gave a threshold policy.", ""]
+        by = {x["feature"]: x for x in side}
+        if jname in by and "mean_h" in by:
+            j, k = by[jname], by["mean_h"]
+            lines += [f"Stretch: boundaries chosen with the policy give R = {j['R']:.3f} +- {j['sd']:.3f} against "
+                      f"{k['R']:.3f} +- {k['sd']:.3f} for the fixed k-means states: "
+                      f"**{'better' if j['R'] > k['R'] + j['sd'] + k['sd'] else 'not clearly better'}**.", ""]
 
     # --- R against alpha (the numbers behind Fig. 7.13) --------------------------------------------
     alphas_t = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
@@ -263,7 +294,7 @@ def arm_report(learned: list[Item], baselines: pl.DataFrame, policies: list[Item
     for i, feat in enumerate(features):
         lf = lrows.filter(pl.col("_feature") == feat)
         la = lf.filter(pl.col("alpha") == alpha)
-        col = ["tab:red", "tab:green", "tab:purple"][i % 3]
+        col = ["tab:red", "tab:green", "tab:purple", "tab:orange"][i % 4]
         if la.height:
             ax.plot(grid, _mean(la["H_mean"]) - grid * _mean(la["C_mean"]), "-", lw=2, color=col,
                     label=f"learned alpha={alpha:g} ({feat})")

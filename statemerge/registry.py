@@ -25,6 +25,7 @@ STAGES = [
     "statemerge.stages.features",
     "statemerge.stages.arm_mdp",
     "statemerge.stages.arm_plan",
+    "statemerge.stages.arm_joint",
     "statemerge.stages.arm_eval",
     "statemerge.stages.arm_baselines",
     "statemerge.stages.arm_dynamics",

@@ -76,3 +76,52 @@ def test_policy_intervals_and_means() -> None:
     m, n = ar.mean_by_state_action(np.array([0, 0, 1]), np.array([1, 1, 0]), np.array([2.0, 4.0, 5.0]), 2, 2)
     assert n.tolist() == [[0, 2], [1, 0]]
     assert m[0, 1] == 3.0 and m[1, 0] == 5.0 and np.isnan(m[0, 0])
+
+
+def _toy_trace(n: int = 400, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A 1-D 'height' that a rises and b lowers, with noise; actions alternate in runs."""
+    rng = np.random.default_rng(seed)
+    h = np.empty(n)
+    act = np.empty(n, dtype=np.int64)
+    h[0] = 0.0
+    for t in range(n):
+        act[t] = int((t // 3) % 2)
+        if t + 1 < n:
+            h[t + 1] = np.clip(h[t] + (6.0 if act[t] == 0 else -5.0) + rng.normal(0, 2), 0, 30)
+    act[-1] = -1
+    return h, act
+
+
+def test_interval_mdp_counts() -> None:
+    h = np.array([1.0, 12.0, 25.0, 14.0, 3.0])
+    act = np.array([0, 0, 1, 1, -1])
+    m = ar.interval_mdp(h, act, np.arange(4), np.array([10.0, 20.0]), np.array([50.0, 0.0]), 0.5)
+    assert m.states.tolist() == [0, 1, 2, 1, 0] and m.s0 == 0
+    assert m.P[0, 0, 1] == 1.0 and m.P[0, 1, 2] == 1.0 and m.P[1, 2, 1] == 1.0 and m.P[1, 1, 0] == 1.0
+    assert m.R[1, 0] == pytest.approx(25.0 - 25.0) and m.R[2, 1] == pytest.approx(14.0)
+    assert not m.available[0, 1] and m.available[1].all()
+
+
+@pytest.mark.parametrize("cv", [False, True])
+def test_joint_boundaries_ascend_to_a_local_optimum(cv: bool) -> None:
+    h, act = _toy_trace()
+    cost = np.array([20.0, 0.0])
+    init = np.array([5.0, 10.0, 15.0, 20.0, 25.0])
+    cand = np.quantile(h, np.linspace(0.05, 0.95, 12))
+    folds = (np.arange(h.size - 1) * 2) // (h.size - 1) if cv else None
+    m, res, score, _ = ar.joint_boundaries(h, act, cost, 0.5, init, candidates=cand, folds=folds, sweeps=3)
+    ok = np.flatnonzero(act[:-1] >= 0)
+
+    def in_sample(b: np.ndarray) -> float:
+        mm = ar.interval_mdp(h, act, ok, b, cost, 0.5)
+        return ar.policy_iteration(mm.P, mm.R, mm.s0, available=mm.available).gain_s0
+
+    assert res.gain_s0 == pytest.approx(in_sample(m.bounds))
+    if not cv:
+        assert score >= in_sample(init) - 1e-9
+        for i in range(m.bounds.size):  # no single boundary move improves the chosen set
+            for v in cand:
+                trial = m.bounds.copy()
+                trial[i] = v
+                if np.unique(trial).size == trial.size:
+                    assert in_sample(np.sort(trial)) <= score + 1e-9
