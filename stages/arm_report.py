@@ -57,7 +57,7 @@ def _intervals_text(pol: pl.DataFrame) -> str:
     if "lo" in pol.columns and pol.height and pol["lo"].null_count() == 0:   # interval states: their own bounds
         p = pol.sort("lo")
         acts = [0 if a == "a" else 1 for a in p["action"].to_list()]
-        iv = []
+        iv: list[tuple[float, float, int]] = []
         for lo, hi, a in zip(p["lo"].to_list(), p["hi"].to_list(), acts):
             if iv and iv[-1][2] == a:
                 iv[-1] = (iv[-1][0], hi, a)
