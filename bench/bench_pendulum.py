@@ -17,6 +17,8 @@ compiles or loads the numba kernels); numba uses the threads the machine offers 
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from bench.harness import Section, fmt, md_table, measure
@@ -68,8 +70,10 @@ def setup_grid(kind: str, quick: bool = False):
     fn = P.circle_grid_heights if kind == "simd" else P.circle_grid_heights_numpy
 
     def run():
+        c0 = time.process_time()
         h = fn(R, F, n_circles=n_circles, n_avg=1, dt=DT)
-        return {"sim_s": sim_s, "n": int(R.size), "h_sum_mm": float(1e3 * h.sum()), "h_max_mm": float(1e3 * h.max())}
+        return {"sim_s": sim_s, "n": int(R.size), "h_sum_mm": float(1e3 * h.sum()), "h_max_mm": float(1e3 * h.max()),
+                "cpu_s": time.process_time() - c0}
 
     return run
 
@@ -100,18 +104,21 @@ def run(quick: bool = False) -> list[Section]:
         res[kind] = m
         rate = m.info["sim_s"] / m.median
         grows.append([label, m.info["n"], fmt(m.info["sim_s"]), fmt(m.median), fmt(rate),
+                      fmt(m.info["sim_s"] / m.info["cpu_s"]),
                       "" if kind == "numpy" else (">= 1e5: " + ("met" if rate >= 1e5 else "MISSED"))])
     threads = getattr(numba.config, "NUMBA_NUM_THREADS", "?")
     agree = abs(res["simd"].info["h_sum_mm"] - res["numpy"].info["h_sum_mm"]) / max(res["numpy"].info["n"], 1)
     body2 = (f"The Fig. 7.6 grid as one batch (dt <= {DT:g} s, 9 circles from rest, mean height over the last), "
              "`circle_grid_heights` (inlined polynomial sin/cos so the batch loop vectorises, `prange` over chunks of "
              f"64 pendulums, numba threads: {threads}) vs `circle_grid_heights_numpy`.\n\n"
-             + md_table(["implementation", "pendulums", "pendulum-s", "median s", "pendulum-s per wall-s", "target"],
-                        grows)
+             + md_table(["implementation", "pendulums", "pendulum-s", "median s", "pendulum-s per wall-s",
+                         "per CPU-s (last run)", "target"], grows)
              + f"\n\nSpeed-up over numpy in this run: {res['numpy'].median / res['simd'].median:.0f}x; mean |h| "
              f"difference between the two: {agree:.1e} mm per pendulum; highest orbit "
              f"{res['simd'].info['h_max_mm']:.1f} mm. At dt = 5 ms the grid's mean heights differ from dt = 0.5 ms "
-             "by < 0.03 mm.")
+             "by < 0.03 mm. CPU seconds count every thread's time: on an idle machine the wall rate of the "
+             "threaded batch approaches (threads) x its CPU rate; on a loaded one (see the load average) it falls "
+             "below.")
     return [Section("Arm pendulum: one pendulum vs solve_ivp (issue 11)", body1, order=70),
             Section("Arm pendulum: the Fig. 7.6 grid as one batch (issue 11)", body2, order=71)]
 
