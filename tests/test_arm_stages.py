@@ -140,3 +140,15 @@ def test_mdp_counts_transitions_per_action() -> None:
         arm_mdp.func(tr, height="H_mean", costs={"a": 50.0})
 
 
+
+
+def test_the_config_mapping_is_the_simulators() -> None:
+    import tomllib
+
+    from conftest import REPO
+
+    cfg = tomllib.loads((REPO / "experiments" / "arm.toml").read_text())
+    src = {k: v for k, v in cfg["sources"]["arm"].items() if k != "description"}
+    assert src == ARM_MAPPING
+    world = cfg["worlds"]["arm"]["default"]
+    assert {k: SIM[k] for k in world} == world        # the experiment runs the simulator's defaults
