@@ -54,6 +54,16 @@ the schema is checked by :mod:`statemerge.datasets.mapping_spec`):
     file of a folder is its own run and episode (clocks may restart per file), with ``topic`` too
     splitting each file further.  Absent: one episode.  Without ``per_file`` the files of a folder
     are one timeline: files that overlap in time are an ``OverlappingFilesError`` naming both.
+``frames``
+    ``{name = {topic, fields = {prefix = field, ...}, per_step = F}}``: several messages per control
+    step as float64 columns ``<prefix>_00 .. <prefix>_<F-1>`` (e.g. 20 camera frames of a revolution
+    -> ``dx_00..dx_19``, ``dy_00..dy_19``) plus ``<name>_frames``, the number of frames the step
+    received.  ``window = "before"`` (default) takes the frames logged in (t_{k-1}, t_k] (what was
+    perceived before the step's action; the first step takes everything up to t_0), ``"after"``
+    those in [t_k, t_{k+1}).  Slots hold the frames in time order.  Fewer than F frames:
+    ``missing = "nan"`` (default) leaves NaN in the last slots, ``"error"`` stops; more than F:
+    ``extra = "last"`` (default) keeps the F most recent, ``"first"`` the F earliest, ``"error"``
+    stops.  Either case is counted in the ingest report and warned about; NaN readings are an error.
 ``truth``
     ``{name = {topic, field}}``: ground-truth columns (``state`` -> int32, others float64) for the
     separate truth artifact; never part of the trace.
@@ -127,6 +137,8 @@ def _wanted(m: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, list[str
         add(ep["topic"], [ep["field"]] if ep.get("field") else [], "episode")
     for name, e in m["truth"].items():
         add(e["topic"], [e["field"]], f"truth.{name}")
+    for name, e in (m.get("frames") or {}).items():
+        add(e["topic"], list(e["fields"].values()), f"frames.{name}")
     return want, roles
 
 
@@ -463,6 +475,8 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
         else:
             vals = _floats(ctx, td, e["field"], path)
         cont[name] = vals[aligned(td, path)] * e["scale"]
+    frames_report: dict[str, Any] = {}
+    cont.update(_frame_columns(ctx, m, steps_t, steps_seg, frames_report))
 
     # reward: sum over [t_k, t_{k+1}) within the segment --------------------------------------
     reward = np.full(n, np.nan)
@@ -536,5 +550,75 @@ def ingest_source(source: McapSource, mapping: dict[str, Any], *, align: str = "
         "action_labels": labels,
         "reward_messages_before_first_step": reward_dropped,
         "lost": [d.as_dict() for d in damages],
+        "frames": frames_report,
     }
     return IngestResult(trace, truth, report)
+
+
+# --- frames: several messages per control step as columns (e.g. camera frames of a revolution) ---
+
+def _frame_columns(ctx: _Ctx, m: dict[str, Any], steps_t: np.ndarray, steps_seg: np.ndarray,
+                   report: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The ``frames`` columns of every step (n,) each; fills ``report[name]`` with the counts."""
+    import warnings
+
+    out: dict[str, np.ndarray] = {}
+    n = steps_t.size
+    for name, e in (m.get("frames") or {}).items():
+        path = f"frames.{name}"
+        F = e["per_step"]
+        cols = {p: np.full((n, F), np.nan) for p in e["fields"]}
+        count = np.zeros(n, dtype=np.int64)
+        outside = 0
+        td = ctx.topic(e["topic"], f"{path}.topic", e["optional"])
+        if td is not None:
+            vals = {p: _floats(ctx, td, fld, path) for p, fld in e["fields"].items()}
+            fseg = _segments(m, td)
+            for seg in np.unique(np.concatenate([steps_seg, fseg])):
+                sm = np.flatnonzero(steps_seg == seg)
+                fm = np.flatnonzero(fseg == seg)
+                fm = fm[np.argsort(td.t_ns[fm], kind="stable")]
+                if sm.size == 0 or fm.size == 0:
+                    outside += int(fm.size)
+                    continue
+                T = steps_t[sm]
+                if e["window"] == "before":      # frame t belongs to the first step with t <= T
+                    k = np.searchsorted(T, td.t_ns[fm], side="left")
+                    ok = k < sm.size
+                else:                             # the last step with T <= t
+                    k = np.searchsorted(T, td.t_ns[fm], side="right") - 1
+                    ok = k >= 0
+                outside += int((~ok).sum())
+                k, fm = k[ok], fm[ok]
+                cnt = np.bincount(k, minlength=sm.size)
+                count[sm] = cnt
+                first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+                rank = np.arange(k.size) - first[k]
+                if e["extra"] == "last":
+                    slot = rank - np.maximum(cnt[k] - F, 0)
+                else:
+                    slot = rank
+                keep = (slot >= 0) & (slot < F)
+                for p in e["fields"]:
+                    cols[p][sm[k[keep]], slot[keep]] = vals[p][fm[keep]]
+        short = np.flatnonzero(count < F)
+        long = np.flatnonzero(count > F)
+        for bad, what, policy in ((short, "fewer", "missing"), (long, "more", "extra")):
+            if bad.size and e[policy] == "error":
+                i = int(bad[0])
+                raise McapInputError(f"{ctx.source.root}: topic '{e['topic']}' (mapping field '{path}'): the control "
+                                     f"step at log time {int(steps_t[i])} ns has {int(count[i])} frames, {what} than "
+                                     f"per_step = {F} ({path}.{policy} = \"error\"; {bad.size} such steps)")
+        report[name] = {"per_step": F, "steps": int(n), "steps_short": int(short.size), "steps_long": int(long.size),
+                        "frames_missing": int(np.maximum(F - count, 0).sum()),
+                        "frames_beyond_per_step": int(np.maximum(count - F, 0).sum()),
+                        "frames_outside_steps": outside}
+        if short.size or long.size:
+            warnings.warn(f"{path}: {short.size} of {n} steps had fewer than {F} frames (NaN slots), {long.size} had "
+                          f"more (kept the {e['extra']} {F}); {outside} frames fell outside every step", stacklevel=2)
+        width = max(2, len(str(F - 1)))
+        for p in e["fields"]:
+            for i in range(F):
+                out[f"{p}_{i:0{width}d}"] = cols[p][:, i]
+        out[f"{name}_frames"] = count.astype(np.float64)
+    return out

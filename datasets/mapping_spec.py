@@ -325,6 +325,26 @@ _EPISODE = Table(
      "per_file": Key(Bool(), default=False, doc="each file of a folder is its own run (clocks may restart)")},
     rules=[only_with("field", "topic"), only_with("optional", "topic")])
 
+def _finish_frames(out: dict[str, Any], raw: dict[str, Any], path: str) -> dict[str, Any]:
+    """The frame columns ``<prefix>_00 .. <prefix>_<F-1>`` per field, plus ``<name>_frames``."""
+    F = out["per_step"]
+    width = max(2, len(str(F - 1)))
+    name = path.rsplit(".", 1)[-1]
+    out["columns"] = [f"{p}_{i:0{width}d}" for p in out["fields"] for i in range(F)] + [f"{name}_frames"]
+    return out
+
+
+_FRAMES = Table(
+    {"topic": Key(Str(), required=True, doc="the MCAP topic of the frames"),
+     "fields": Key(MapOf(Str(), names=_column_name(RESERVED_COLUMNS), non_empty=True), required=True,
+                   doc="column prefix = message field"),
+     "per_step": Key(Int(ge=1, le=100_000), required=True, doc="frames per control step"),
+     "window": Key(Str(choices=("before", "after")), default="before"),
+     "missing": Key(Str(choices=("nan", "error")), default="nan"),
+     "extra": Key(Str(choices=("last", "first", "error")), default="last"),
+     "optional": Key(Bool(), default=False)},
+    finish=_finish_frames)
+
 MAPPING = Table(
     {"description": Key(Str()),
      "action": Key(Table(
@@ -345,7 +365,8 @@ MAPPING = Table(
                              names=_column_name(RESERVED_COLUMNS))),
      "reward": Key(_TOPIC_ENTRY),
      "episode": Key(_EPISODE),
-     "truth": Key(MapOf(_TOPIC_ENTRY, names=_column_name(frozenset({"episode", "step", "t_ns"}))))},
+     "truth": Key(MapOf(_TOPIC_ENTRY, names=_column_name(frozenset({"episode", "step", "t_ns"})))),
+     "frames": Key(MapOf(_FRAMES, names=_column_name(RESERVED_COLUMNS)))},
     doc="a [sources.NAME] table")
 
 
@@ -376,6 +397,14 @@ def validate_mapping(mapping: Any) -> dict[str, Any]:
         ep = None
     out["episode"] = ep
     out["truth"] = m.get("truth", {})
+    out["frames"] = m.get("frames", {})
+    taken = set(out["continuous"])
+    for name, e in out["frames"].items():
+        clash = sorted(set(e["columns"]) & (taken | RESERVED_COLUMNS))
+        if clash:
+            raise _fail(f"mapping.frames.{name}", f"expected columns no other entry makes; {clash[0]!r} is taken",
+                        given=False)
+        taken |= set(e["columns"])
     return out
 
 

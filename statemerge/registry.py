@@ -27,6 +27,15 @@ STAGES = [
     "statemerge.stages.chapter4_bw_sga",
     "statemerge.stages.chapter4_gaussian_bw",
     "statemerge.stages.chapter4_report",
+    "statemerge.stages.arm_sim",
+    "statemerge.stages.features",
+    "statemerge.stages.arm_mdp",
+    "statemerge.stages.arm_plan",
+    "statemerge.stages.arm_joint",
+    "statemerge.stages.arm_eval",
+    "statemerge.stages.arm_baselines",
+    "statemerge.stages.arm_dynamics",
+    "statemerge.stages.arm_report",
 ]
 
 COMMANDS = ["statemerge.datasets.inspect:inspect_command"]
