@@ -21,4 +21,6 @@ STAGES = [
     "statemerge.stages.smtc", "statemerge.stages.bfmm", "statemerge.stages.estimate", "statemerge.stages.oracle",
     "statemerge.stages.baum_welch", "statemerge.stages.sga",
     "statemerge.stages.quantize",
+    "statemerge.stages.nomad_sim", "statemerge.stages.nomad_evaluate", "statemerge.stages.nomad_baselines",
+    "statemerge.stages.nomad_table", "statemerge.stages.nomad_aliasing",
 ]
