@@ -9,7 +9,7 @@ EXPERIMENTS ?= $(shell $(BIN)/python -c "import tomllib,glob;print(' '.join(n fo
 
 all: install
 	@for e in $(EXPERIMENTS); do echo "== pipeline run $$e"; $(BIN)/pipeline run $$e || exit $$?; done
-	@echo "Results: '$(BIN)/pipeline show benchmarks:tables' and '$(BIN)/pipeline show perimeter:report'"
+	@echo "Results: '$(BIN)/pipeline show benchmarks:tables', '$(BIN)/pipeline show perimeter:report', '$(BIN)/pipeline show nomad:table' and '$(BIN)/pipeline show nomad:aliasing'"
 	@echo "(tables.md, table.md and PNG figures inside the artifact directories they print)"
 
 $(STAMP): pyproject.toml

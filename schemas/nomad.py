@@ -17,6 +17,7 @@ efficiency = mean / the oracle-label model's mean for the same planner.
 
 POSE_LABELS: one row per true grid pose of a quantized trace (repeatability and aliasing, thesis 4.4.1).
   symbols  int32   the number of k-means symbols of the quantization
+  run      int32   which run (exploration seed) of the analysis, 0-based in sweep order
   state    int32   grid pose index; pose: its label "(x,y,heading)"; x_in, y_in, heading_deg
   visits   int32   steps of the trace at that pose
   n_labels int32   distinct k-means labels seen there (repeatable: 1)
@@ -68,6 +69,7 @@ POSE_LABELS = TableSchema(
     name="nomad_pose_labels",
     fields=(
         pa.field("symbols", pa.int32(), False),
+        pa.field("run", pa.int32(), False),
         pa.field("state", pa.int32(), False),
         pa.field("pose", pa.string(), False),
         pa.field("x_in", pa.float64(), False),

@@ -1,7 +1,8 @@
 """Report stage: repeatability and aliasing of k-means IR labels at the robot's true poses (thesis 4.4.1).
 
-Input: a quantized trace of a random-action run (the ``trace`` slot gathers it over the numbers of symbols
-swept, coordinate ``symbols``) and the run's truth (the true grid pose of every step). For each quantization:
+Inputs: quantized traces of random-action runs (the ``trace`` slot gathers them over the numbers of symbols
+swept, coordinate ``symbols``, and over the runs) and each run's truth (the true grid pose of every step). For
+each quantization and run:
 
 * **repeatability** -- labels per true pose: the share of the visited poses where two or more different labels
   appeared (the thesis: "less than 10% of positions"), and the share of all steps that got their pose's most
@@ -28,9 +29,9 @@ from statemerge.pipeline import Figure, Input, InputError, Item, Param, Table, T
 from statemerge.schemas.nomad import POSE_LABELS
 from statemerge.schemas.trace import TRACE, TRUTH
 
-_POSE_SCHEMA = {"symbols": pl.Int32, "state": pl.Int32, "pose": pl.String, "x_in": pl.Float64, "y_in": pl.Float64,
-                "heading_deg": pl.Float64, "visits": pl.Int32, "n_labels": pl.Int32, "labels": pl.String,
-                "top_share": pl.Float64, "poses_of_top": pl.Int32}
+_POSE_SCHEMA = {"symbols": pl.Int32, "run": pl.Int32, "state": pl.Int32, "pose": pl.String, "x_in": pl.Float64,
+                "y_in": pl.Float64, "heading_deg": pl.Float64, "visits": pl.Int32, "n_labels": pl.Int32,
+                "labels": pl.String, "top_share": pl.Float64, "poses_of_top": pl.Int32}
 
 
 def pose_labels(trace: pl.DataFrame, truth: pl.DataFrame, world: NomadWorld, symbols: int) -> pl.DataFrame:
@@ -53,9 +54,10 @@ def pose_labels(trace: pl.DataFrame, truth: pl.DataFrame, world: NomadWorld, sym
         n = g["len"].to_list()
         top[int(state)] = int(labs[0])
         x, y, h = world.states[int(state)]
-        rows.append({"symbols": symbols, "state": int(state), "pose": world.labels[int(state)], "x_in": float(x),
-                     "y_in": float(y), "heading_deg": float(h), "visits": int(sum(n)), "n_labels": len(labs),
-                     "labels": ",".join(str(v) for v in labs), "top_share": n[0] / sum(n), "poses_of_top": 0})
+        rows.append({"symbols": symbols, "run": 0, "state": int(state), "pose": world.labels[int(state)],
+                     "x_in": float(x), "y_in": float(y), "heading_deg": float(h), "visits": int(sum(n)),
+                     "n_labels": len(labs), "labels": ",".join(str(v) for v in labs), "top_share": n[0] / sum(n),
+                     "poses_of_top": 0})
     tops = list(top.values())
     for r in rows:
         r["poses_of_top"] = tops.count(top[r["state"]])
@@ -145,59 +147,92 @@ def _example() -> tuple[dict[str, Any], dict[str, Any]]:
     truth = pl.DataFrame({"episode": [0] * 40, "step": list(range(40)), "t_ns": [i * 10**9 for i in range(40)],
                           "state": run.state}, schema_overrides={"episode": pl.Int32, "step": pl.Int32,
                                                                  "state": pl.Int32})
-    return {"trace": [Item({"symbols": 5}, trace)], "truth": truth}, {"world": "B", "plot_symbols": 5}
+    return {"trace": [Item({"symbols": 5}, trace)], "truth": [Item({}, truth)]}, {"world": "B", "plot_symbols": 5}
+
+
+def _run_key(coords: dict[str, Any]) -> tuple[tuple[str, Any], ...]:
+    return tuple(sorted((k, v) for k, v in coords.items() if k != "symbols"))
 
 
 @stage(
     name="nomad_aliasing",
     kind="report",
-    inputs={"trace": Input(TRACE, many=True, doc="the quantized trace, gathered over 'symbols'"),
-            "truth": Input(TRUTH, doc="the run's truth (true grid state per step)")},
+    inputs={"trace": Input(TRACE, many=True, doc="the quantized traces, gathered over 'symbols' (and runs)"),
+            "truth": Input(TRUTH, many=True, doc="each run's truth (true grid state per step)")},
     params=[*WORLD_PARAMS, Param("plot_symbols", int, default=12, ge=1, doc="the quantization to plot"),
             *ROBOT_PARAMS],
     outputs={"table": Text(suffix=".md"), "poses": Table(POSE_LABELS), "figure": Figure()},
     example=_example,
 )
-def nomad_aliasing(trace: list[Item], truth: pl.DataFrame, *, world: str, worlds: dict[str, Any], plot_symbols: int,
+def nomad_aliasing(trace: list[Item], truth: list[Item], *, world: str, worlds: dict[str, Any], plot_symbols: int,
                    **robot: Any) -> dict[str, Any]:
-    """Labels per true pose (repeatability) and poses per label (aliasing) of k-means IR labels; the PNG."""
+    """Labels per true pose (repeatability) and poses per label (aliasing) of k-means IR labels; the PNG.
+
+    A quantized trace is matched to the truth item with the same coordinates apart from ``symbols`` (its run);
+    ``run`` in the output numbers the runs in sweep order."""
     w = load_world(world, worlds, robot_from_params(robot))
+    runs = {_run_key(it.coords): (i, it.value) for i, it in enumerate(truth)}
     parts = []
     for it in trace:
+        key = _run_key(it.coords)
+        if key not in runs:
+            raise InputError(f"trace {dict(it.coords)}: no truth with the coordinates {dict(key)}")
         k = it.coords.get("symbols")
         if k is None:
             k = int(it.value["obs"].max()) + 1 if it.value["obs"].null_count() < it.value.height else 0
-        parts.append(pose_labels(it.value, truth, w, int(k)))
-    poses = pl.concat(parts).sort(["symbols", "state"])
-    stats = [summary_of(poses.filter(pl.col("symbols") == k)) for k in sorted(set(poses["symbols"].to_list()))]
-    steps = truth.height
+        run, tr = runs[key]
+        parts.append(pose_labels(it.value, tr, w, int(k)).with_columns(pl.lit(run, pl.Int32).alias("run")))
+    poses = pl.concat(parts).select(list(_POSE_SCHEMA)).sort(["symbols", "run", "state"])
+    ks = sorted(set(poses["symbols"].to_list()))
+    stats = {k: [summary_of(poses.filter((pl.col("symbols") == k) & (pl.col("run") == r)))
+                 for r in sorted(set(poses.filter(pl.col("symbols") == k)["run"].to_list()))] for k in ks}
+    steps = sorted({it.value.height for it in truth})
     n_pos, n_head = len(np.unique(w.states[:, :2], axis=0)), len(np.unique(w.states[:, 2]))
+
+    def dist(vals: list[float], pct: bool = False, digits: int = 2) -> str:
+        v = np.asarray(vals, dtype=float) * (100 if pct else 1)
+        unit = "%" if pct else ""
+        if len(v) == 1:
+            return f"{v[0]:.{0 if pct else digits}f}{unit}"
+        return (f"{np.median(v):.{0 if pct else digits}f}{unit} [{v.min():.{0 if pct else digits}f}-"
+                f"{v.max():.{0 if pct else digits}f}]")
+
+    n_runs = len(truth)
     lines = [f"# World {w.name}: repeatability and aliasing of k-means IR labels (thesis 4.4.1)", "",
-             f"A {steps}-step random-action run; {w.n_states} reachable poses ({n_pos} positions x {n_head} "
-             "headings). The thesis: two or more labels at fewer than "
+             f"{n_runs} random-action run(s) of {'/'.join(map(str, steps))} steps (independent seeds); {w.n_states} "
+             f"reachable poses ({n_pos} positions x {n_head} headings). The thesis: two or more labels at fewer than "
              "10% of the poses (highly repeatable), and the same label at several poses (aliasing: corners look "
-             "alike).", "",
-             "| symbols | poses visited | poses with >= 2 labels | steps with their pose's usual label | labels used | "
-             "poses per label (mean / max) | labels at >= 2 poses | poses per usual label (mean / max) |",
+             "alike). Each figure: the median over the runs [min-max].", "",
+             "| symbols | poses visited | poses with >= 2 labels | steps with their pose's usual label | "
+             "poses per label (mean) | poses per label (max) | labels at >= 2 poses | poses per usual label (mean) |",
              "|---|---|---|---|---|---|---|---|"]
-    for s in stats:
-        lines.append(f"| {s['symbols']} | {s['visited']} | {s['multi']} ({100 * s['multi_share']:.0f}%) | "
-                     f"{100 * s['agree']:.1f}% | {s['labels_used']} | {s['poses_per_label_mean']:.2f} / "
-                     f"{s['poses_per_label_max']} | {s['labels_multi_pose']} | {s['top_poses_per_label_mean']:.2f} / "
-                     f"{s['top_poses_per_label_max']} |")
-    plot = poses.filter(pl.col("symbols") == plot_symbols)
+    for k in ks:
+        st = stats[k]
+        cells = [dist([s["visited"] for s in st], digits=0), dist([s["multi_share"] for s in st], True),
+                 dist([s["agree"] for s in st], True), dist([s["poses_per_label_mean"] for s in st]),
+                 dist([s["poses_per_label_max"] for s in st], digits=0),
+                 dist([s["labels_multi_pose"] for s in st], digits=0),
+                 dist([s["top_poses_per_label_mean"] for s in st])]
+        lines.append(f"| {k} | " + " | ".join(cells) + " |")
+    if plot_symbols not in ks:
+        plot_symbols = ks[0]
+    plot = poses.filter((pl.col("symbols") == plot_symbols) & (pl.col("run") == 0))
     if plot.height == 0:
-        plot_symbols = int(poses["symbols"][0])
         plot = poses.filter(pl.col("symbols") == plot_symbols)
-    lines += ["", f"## Labels per pose, {plot_symbols} symbols", "", "| pose | visits | labels (most frequent first) | "
-              "share of the most frequent | poses sharing it |", "|---|---|---|---|---|"]
+        plot = plot.filter(pl.col("run") == plot["run"].min())
+    run0 = int(plot["run"][0])
+    lines += ["", f"## Labels per pose, {plot_symbols} symbols, run {run0}", "",
+              "| pose | visits | labels (most frequent first) | share of the most frequent | poses sharing it |",
+              "|---|---|---|---|---|"]
     for r in plot.iter_rows(named=True):
         lines.append(f"| {r['pose']} | {r['visits']} | {r['labels']} | {r['top_share']:.2f} | {r['poses_of_top']} |")
-    item = next((it for it in trace if it.coords.get("symbols") == plot_symbols), trace[0])
-    cols = [c for c in ("x_in", "y_in", "heading_deg") if c in truth.columns]
+    tr0 = truth[run0].value
+    item = next(it for it in trace if it.coords.get("symbols", plot_symbols) == plot_symbols
+                and runs[_run_key(it.coords)][0] == run0)
+    cols = [c for c in ("x_in", "y_in", "heading_deg") if c in tr0.columns]
     visits = None
     if len(cols) == 3:
         visits = (item.value.select(pl.col("episode").cast(pl.Int64), pl.col("step").cast(pl.Int64), "obs")
-                  .join(truth.select(pl.col("episode").cast(pl.Int64), pl.col("step").cast(pl.Int64), *cols),
+                  .join(tr0.select(pl.col("episode").cast(pl.Int64), pl.col("step").cast(pl.Int64), *cols),
                         on=["episode", "step"], how="inner"))
     return {"table": "\n".join(lines) + "\n", "poses": poses, "figure": figure(plot, w, plot_symbols, visits)}

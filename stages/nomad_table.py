@@ -12,7 +12,7 @@ states; a random-action run is scored the same way.
 * **Over all trials**: the same cells over every trial (exploration seed) given, with 95% CIs and quantiles:
   the rewards of a learner/planner pair are far from Gaussian (thesis 5.4), so the distribution is shown.
 * Best learned result, efficiency against the oracle-label model (counting on the true states with the same
-  k-means percepts), the reward protocol and the z formula (see REWARD_PROTOCOL, Z_NOTE).
+  k-means percepts), the reward protocol and the z formula (see reward_protocol, Z_NOTE).
 
 Outputs: ``table`` (Markdown), ``summary`` (TABLE_56 over the table trials), ``summary_all`` (TABLE_56 over
 all trials, thesis columns null) and ``figure`` (PNG: ours vs the thesis per row and planner).
@@ -26,7 +26,9 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from statemerge.algorithms.evaluation import cell_stats, z_statistic
+from statemerge.algorithms.evaluation import cell_stats, random_baseline_exact, z_statistic
+from statemerge.datasets.nomad import ROBOT_PARAMS, WORLD_PARAMS, NomadWorld, load_world, robot_from_params
+from statemerge.datasets.nomad_eval import true_model
 from statemerge.pipeline import Figure, Input, Item, Param, Table, Text, stage
 from statemerge.schemas.nomad import RUNS, TABLE_56
 from statemerge.schemas.trace import TRACE, TRUTH
@@ -64,15 +66,44 @@ THESIS_5_6: dict[str, dict[str, tuple[float, float, float]]] = {
 }
 THESIS_RANDOM = (0.269, 0.056, 55)
 
-REWARD_PROTOCOL = """\
+def shortest_actions(world: NomadWorld) -> np.ndarray:
+    """Fewest noise-free actions from every grid state to the goal (S,), by breadth first search backwards."""
+    S = world.n_states
+    dist = np.full(S, -1, dtype=np.int64)
+    dist[world.goal_state] = 0
+    frontier = [world.goal_state]
+    while frontier:
+        nxt = []
+        for t in frontier:
+            for s_ in np.flatnonzero((world.next_state == t).any(axis=0)):
+                if dist[s_] < 0:
+                    dist[s_] = dist[t] + 1
+                    nxt.append(int(s_))
+        frontier = nxt
+    return dist
+
+
+def reward_protocol(world: NomadWorld, max_actions: int, gamma: float = 0.9) -> str:
+    """The reward-protocol note, with the exact values of the true and random rows of ``world`` under both
+    readings (noise-free world: breadth-first distances, and the random walk's finite-horizon expectation)."""
+    d = shortest_actions(world)
+    ok = d >= 0
+    true_a = float(np.mean(np.where(ok, gamma ** np.where(ok, d, 0), 0.0)))
+    rand_a = random_baseline_exact(true_model(world), world.goal_state, gamma=gamma, max_steps=max_actions)
+    mu_r, s_r, n_r = THESIS_RANDOM
+    se = s_r / math.sqrt(n_r)
+    return f"""\
 **Reward protocol (a choice; the same for every row).** A run that reaches the goal pose after `a` actions earns
-`0.9^(a + 1)` (a start in the goal: `a = 0`, reward 0.9); no goal within 10 actions earns 0. The text of 5.4 says
-"0.9 raised to the number of steps", the protocol of Table 5.5 (`0.9^a`, which the benchmark tables use), but the
-thesis's own numbers for World A fit `a + 1`: the fully observable model's shortest paths give 0.718 under
-`0.9^a` and 0.646 under `0.9^(a+1)` (thesis: 0.65 +- 0.00), and uniformly random actions give 0.293 vs 0.264
-exactly (thesis: 0.269 +- 0.056 over 55 runs, a standard error of 0.008: 3.2 standard errors from `0.9^a`,
-0.7 from `0.9^(a+1)`). Our runs under both readings are below. (The thesis's remark that every combination
-earns at least 1/12 assumes a reward of 1 for a start in the goal; under `a + 1` the floor is 0.075.)"""
+`0.9^(a + 1)` (a start in the goal: `a = 0`, reward 0.9); no goal within {max_actions} actions earns 0. The text of
+5.4 says "0.9 raised to the number of steps", the protocol of Table 5.5 (`0.9^a`, which the benchmark tables
+use), but the thesis's own numbers for World A fit `a + 1`. Computed exactly in the noise-free world: the fully
+observable model's shortest paths give {true_a:.3f} under `0.9^a` and {gamma * true_a:.3f} under `0.9^(a+1)`
+(thesis: 0.65 +- 0.00); uniformly random actions give {rand_a:.3f} and {gamma * rand_a:.3f} (thesis: {mu_r} +-
+{s_r} over {n_r} runs, a standard error of {se:.4f}: {(rand_a - mu_r) / se:.1f} standard errors from `0.9^a`,
+{(gamma * rand_a - mu_r) / se:.1f} from `0.9^(a+1)`). Our simulated runs under both readings are below. (The
+thesis's remark that every combination earns at least 1/12 assumes a reward of 1 for a start in the goal; under
+`a + 1` the floor is {gamma / world.n_states:.3f}.)"""
+
 
 Z_NOTE = """\
 **z (thesis 5.4).** Ours is the formula as printed, `z = (mu - mu_r) / (s_p sqrt(1/n1 + 1/n2))` with
@@ -301,15 +332,19 @@ def _runs_input(doc: str) -> Input:
             "quantized": Input(TRACE, many=True, optional=True, doc="the quantized training traces"),
             "truth": Input(TRUTH, many=True, optional=True, doc="their truth (states, drift)")},
     params=[Param("table_trials", int, default=5, ge=1,
-                  doc="Table 5.6 is laid out from trials 0..table_trials-1 (the thesis: 5)")],
+                  doc="Table 5.6 is laid out from trials 0..table_trials-1 (the thesis: 5)"),
+            Param("max_actions", int, default=10, ge=1, doc="the runs' action budget (for the exact values)"),
+            *WORLD_PARAMS, *ROBOT_PARAMS],
     outputs={"table": Text(suffix=".md"), "summary": Table(TABLE_56), "summary_all": Table(TABLE_56),
              "figure": Figure()},
     example=_example,
 )
-def nomad_table(*, table_trials: int, quantized: list[Item] | None = None, truth: list[Item] | None = None,
-                **slots: list[Item] | None) -> dict[str, Any]:
+def nomad_table(*, table_trials: int, max_actions: int, world: str, worlds: dict[str, Any],
+                quantized: list[Item] | None = None, truth: list[Item] | None = None, **rest: Any) -> dict[str, Any]:
     """Table 5.6 (mean ± sd / z, thesis beside ours), distributions over all trials, best result, efficiency."""
-    runs = gather_runs({k: slots.get(k) for k in SLOTS})
+    slots = {k: rest.pop(k, None) for k in SLOTS}
+    robot = rest
+    runs = gather_runs(slots)
     sc_all = scores(runs)
     sc = sc_all.filter(pl.col("trial") < table_trials)
     summary = summarize(sc, with_thesis=True)
@@ -322,7 +357,7 @@ def nomad_table(*, table_trials: int, quantized: list[Item] | None = None, truth
              "states). **Bold**: significantly better than random actions (z > 1.96). The thesis's cell is on the "
              "line below ours (its z: see the note).", ""]
     lines += table_md(summary)
-    lines += ["", REWARD_PROTOCOL, ""]
+    lines += ["", reward_protocol(load_world(world, worlds, robot_from_params(robot)), max_actions), ""]
     alt = summarize(scores(runs.filter(pl.col("trial") < table_trials), offset_shift=-1), with_thesis=False)
     acell = {(r["learner"], r["planner"]): r for r in alt.iter_rows(named=True)}
     cell = {(r["learner"], r["planner"]): r for r in summary.iter_rows(named=True)}

@@ -111,8 +111,9 @@ def test_baselines_true_row_is_the_shortest_path_and_the_report(quantized):
     assert set(runs.filter(pl.col("learner") == "uninformed")["planner"]) == set(PROTOCOL["planners"])
     # the report over two "trials" (the same rows relabelled), with the thesis's rows beside ours
     items = [Item({"trial": t}, runs.with_columns(pl.lit(t, pl.Int32).alias("trial"))) for t in (0, 1)]
-    rep = nomad_table.func(baselines=items, table_trials=2, quantized=[Item({"trial": 0}, pl.DataFrame(q["trace"]))],
-                           truth=[Item({"trial": 0}, truth)])
+    rep = nomad_table.func(baselines=items, table_trials=2, max_actions=10, world="A", worlds={},
+                           quantized=[Item({"trial": 0}, pl.DataFrame(q["trace"]))], truth=[Item({"trial": 0}, truth)],
+                           **ROBOT)
     md = rep["table"]
     assert "| True | **0.65 ± 0.00" in md and "| *thesis* | *0.65 ± 0.00 / +32.88*" in md
     true_mean = float(np.mean(0.9 ** (np.array(dist) + 1)))
@@ -120,6 +121,7 @@ def test_baselines_true_row_is_the_shortest_path_and_the_report(quantized):
     assert row["mean"][0] == pytest.approx(true_mean) and row["thesis_mean"][0] == 0.65
     assert f"| True (AP; all planners alike) | {true_mean:.3f}" in md
     assert f"{float(np.mean(0.9 ** np.array(dist))):.3f} ± 0.000 | 0.650" in md   # the 0.9^a reading
+    assert "shortest paths give 0.718 under `0.9^a` and 0.646 under `0.9^(a+1)`" in md
 
 
 def test_another_source_is_quantized_by_config_alone(tmp_path, capsys):
@@ -164,3 +166,29 @@ def test_exploration_is_deterministic_and_uses_every_action():
     assert np.array_equal(a.ir, b.ir) and np.array_equal(a.action, b.action)
     assert set(a.action.tolist()) == {0, 1, 2}
     assert not np.array_equal(a.ir, explore(A, 150, seed=8).ir)
+
+
+def test_labels_per_pose_and_poses_per_label_on_a_hand_made_trace():
+    from statemerge.stages.nomad_aliasing import nomad_aliasing
+
+    B = world_from_dict("B", WORLDS["B"])
+    states = [0, 0, 1, 1, 2, 1, 3]
+    obs = [5, 5, 6, 5, 5, 6, 7]
+    n = len(states)
+    key = {"episode": [0] * n, "step": list(range(n)), "t_ns": list(range(n))}
+    trace = pl.DataFrame({**key, "action": ["forward"] * n, "obs": obs, "reward": [None] * n},
+                         schema_overrides={"episode": pl.Int32, "step": pl.Int32, "obs": pl.Int32,
+                                           "reward": pl.Float64})
+    truth = pl.DataFrame({**key, "state": states}, schema_overrides={"episode": pl.Int32, "step": pl.Int32,
+                                                                       "state": pl.Int32})
+    out = nomad_aliasing.func([Item({"symbols": 8}, trace)], [Item({}, truth)], world="B", worlds={},
+                              plot_symbols=8, **ROBOT)
+    poses = pl.DataFrame(out["poses"]).sort("state")
+    assert poses["state"].to_list() == [0, 1, 2, 3]
+    assert poses["n_labels"].to_list() == [1, 2, 1, 1]
+    assert poses["labels"].to_list() == ["5", "6,5", "5", "7"]          # most frequent first
+    assert poses["top_share"].to_list() == pytest.approx([1.0, 2 / 3, 1.0, 1.0])
+    assert poses["poses_of_top"].to_list() == [2, 1, 2, 1]               # label 5 is the usual label of 0 and 2
+    assert poses["pose"][0] == B.labels[0]
+    # 1 of 4 poses with two labels; 6 of 7 steps got their usual label; label 5 at 3 poses, 6 and 7 at one each
+    assert "| 8 | 4 | 25% | 86% | 1.67 | 3 | 1 | 1.33 |" in out["table"]
