@@ -7,8 +7,9 @@ The thesis used Nomadic Technologies' commercial Nomad 150 simulator; this modul
   A sensor reads the distance (inches) from its position on the ring along its ray to the first wall,
   plus Gaussian noise of sd ``ir_noise_in``, clipped to [0, ``ir_range_in``]; beyond ``ir_range_in`` = 36 in
   it saturates (reads exactly 36, no noise; the MCAP log writes +inf there, as ROS REP 117 asks).
-  Readings are ray-cast against every wall segment at once, vectorised over the rays and over a batch of
-  robots: ``(B, 16, E)`` intersections per reading.
+  Readings are ray-cast against every wall segment, for all 16 rays of every robot of a batch in one call:
+  compiled loops (numba) by default, or the same computation as broadcast ``(robots, rays, walls)`` numpy
+  arrays (``backend="numpy"``, the reference the tests compare with).
 * **Actions** (:data:`ACTIONS`): ``forward`` 25 in, ``turn_left`` / ``turn_right`` 90 deg in place. A forward
   move whose swept disc would touch a wall is not completed: the robot backs up to where it started (its
   pose is unchanged). Actuation noise: the distance travelled gets N(0, ``trans_noise_in``) (0.01 in), each
