@@ -2,7 +2,8 @@
 
 RUNS: one row per closed-loop run from one start state.
   world    string  the world (e.g. "A")
-  learner  string  "smtc_cbf", "bfmm", "baum_welch", "sga", "oracle", "uninformed", "true", "random"
+  learner  string  "smtc_cbf", "bfmm", "baum_welch", "sga", "oracle", "percept_as_state", "uninformed", "true",
+                   "random"
   planner  string  "AP", "MLS", "Voting", "QMDP", or "Random" (random actions)
   trial    int32   the trial (exploration trace, quantizer, learner and evaluation seeds), 0-based
   run      int32   the repetition inside a trial (random actions: 0..runs-1; a planner: 0)

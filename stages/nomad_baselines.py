@@ -1,6 +1,6 @@
 """Evaluation stage: the baselines of Table 5.6 in the infrared grid robot's closed loop (thesis 5.4).
 
-Three kinds of rows, each with the same protocol as ``nomad_evaluate`` (same start states, action budget,
+Four kinds of rows, each with the same protocol as ``nomad_evaluate`` (same start states, action budget,
 reward, planners with random tie-breaking):
 
 * ``true``: the planners given the fully observable model of the world (one state per grid pose,
@@ -9,6 +9,10 @@ reward, planners with random tie-breaking):
 * ``uninformed``: :class:`~statemerge.algorithms.baselines.Uninformed` fitted on the quantized training trace
   (uniform T, E, pi over ``k`` states, the trace's labels), observed through the codebook like a learned
   model. Its planners act at random; a learned cell that does not beat it shows no learning.
+* ``percept_as_state``: :class:`~statemerge.algorithms.baselines.PerceptAsState`, one state per k-means symbol
+  with transitions counted from the trace -- a model with no hidden state at all. Where a learner does not
+  beat it, it has learned no hidden state. (With as many symbols used as the learners' K, SMTC's K-1 cuts of
+  its spanning tree are exactly the edges between different symbols, so SMTC c/cb/cf/cbf learn this model.)
 * ``random``: uniformly random actions, ``random_runs`` runs from every start state (planner "Random", runs
   0..random_runs-1). The thesis pooled 55 random runs, 5 for each of its 11 rows: 11 per trial over 5 trials.
 """
@@ -19,7 +23,7 @@ from typing import Any
 
 import polars as pl
 
-from statemerge.algorithms.baselines import Uninformed
+from statemerge.algorithms.baselines import PerceptAsState, Uninformed
 from statemerge.algorithms.quantize import Codebook
 from statemerge.datasets.nomad import ROBOT_PARAMS, WORLD_PARAMS, load_world, robot_from_params
 from statemerge.datasets.nomad_eval import (
@@ -69,7 +73,8 @@ def _example() -> tuple[dict[str, Any], dict[str, Any]]:
 )
 def nomad_baselines(trace: pl.DataFrame, codebook: pl.DataFrame, *, world: str, worlds: dict[str, Any], k: int,
                     **params: Any) -> dict[str, Any]:
-    """Rows "true" (fully observable model), "uninformed" (uniform model) and "random" (random actions)."""
+    """Rows "true" (fully observable model), "uninformed" (uniform model), "percept_as_state" (no hidden state)
+    and "random" (random actions)."""
     n_random = params.pop("random_runs")
     robot = robot_from_params(params)
     w = load_world(world, worlds, robot)
@@ -85,6 +90,7 @@ def nomad_baselines(trace: pl.DataFrame, codebook: pl.DataFrame, *, world: str, 
     parts = [runs_frame(w, "true", p, trial, 0, got[p], gamma, offset) for p in params["planners"]]
     rows = read_trace(trace)
     parts.append(score_learned(w, "uninformed", Uninformed(k).fit(rows.trace).model_, cb, params))
+    parts.append(score_learned(w, "percept_as_state", PerceptAsState().fit(rows.trace).model_, cb, params))
     rand = random_runs(w, n_random, seed=params["seed"], max_actions=params["max_actions"], robot=robot)
     parts += [runs_frame(w, "random", "Random", trial, r, rand[r], gamma, offset) for r in range(n_random)]
     return {"runs": pl.concat(parts)}

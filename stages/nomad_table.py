@@ -36,10 +36,11 @@ from statemerge.schemas.trace import TRACE, TRUTH
 PLANNERS = ("AP", "MLS", "Voting", "QMDP")
 SLOTS = ("baselines", "oracle", "smtc", "bfmm", "baum_welch", "sga")
 LEARNED = ("sga", "baum_welch", "bfmm", "smtc_c", "smtc_b", "smtc_f", "smtc_cb", "smtc_cf", "smtc_bf", "smtc_cbf")
-ROWS = (*LEARNED, "oracle", "uninformed", "true")
+ROWS = (*LEARNED, "oracle", "percept_as_state", "uninformed", "true")
 DISPLAY = {"sga": "SGA", "baum_welch": "BW", "bfmm": "BFMM", "smtc_c": "SMTC c", "smtc_b": "SMTC b",
            "smtc_f": "SMTC f", "smtc_cb": "SMTC cb", "smtc_cf": "SMTC cf", "smtc_bf": "SMTC bf",
-           "smtc_cbf": "SMTC cbf", "oracle": "Oracle labels", "uninformed": "Uninformed", "true": "True"}
+           "smtc_cbf": "SMTC cbf", "oracle": "Oracle labels", "percept_as_state": "Percept = state",
+           "uninformed": "Uninformed", "true": "True"}
 
 #: Thesis Table 5.6 (mean, sd, z) per row and planner; where the text shows one cell for a row (SMTC cb, SMTC cbf,
 #: True), it spans the four planners. Random actions: 0.269 +- 0.056 over 55 runs.
@@ -228,6 +229,26 @@ def distribution_md(sc: pl.DataFrame, summary: pl.DataFrame) -> list[str]:
     return lines
 
 
+def identical_to(runs: pl.DataFrame, reference: str) -> dict[str, tuple[int, int]]:
+    """Learned learners whose runs (actions from every start, every planner) equal ``reference``'s in a trial:
+    {learner: (trials equal, trials compared)} for the learners equal in at least one trial."""
+    key = ["trial", "planner", "start"]
+    ref = runs.filter(pl.col("learner") == reference).select(*key, pl.col("actions").alias("_ref"))
+    if ref.height == 0:
+        return {}
+    out: dict[str, tuple[int, int]] = {}
+    for lrn in LEARNED:
+        j = runs.filter(pl.col("learner") == lrn).select(*key, "actions").join(ref, on=key, how="inner")
+        if j.height == 0:
+            continue
+        eq = (j.with_columns(pl.col("actions").eq_missing(pl.col("_ref")).alias("eq"))
+              .group_by("trial").agg(pl.col("eq").all()))
+        k = int(eq["eq"].sum())
+        if k:
+            out[lrn] = (k, eq.height)
+    return out
+
+
 def best_learned(summary: pl.DataFrame) -> dict[str, Any] | None:
     """The learned (learner, planner) cell with the highest mean (ties: the first in row order)."""
     rows = [r for r in summary.iter_rows(named=True) if r["learner"] in LEARNED]
@@ -326,7 +347,8 @@ def _runs_input(doc: str) -> Input:
 @stage(
     name="nomad_table",
     kind="report",
-    inputs={"baselines": _runs_input("true, uninformed and random rows"), "oracle": _runs_input("oracle-label rows"),
+    inputs={"baselines": _runs_input("true, percept_as_state, uninformed and random rows"),
+            "oracle": _runs_input("oracle-label rows"),
             "smtc": _runs_input("SMTC rows"), "bfmm": _runs_input("BFMM rows"),
             "baum_welch": _runs_input("Baum-Welch rows"), "sga": _runs_input("SGA rows"),
             "quantized": Input(TRACE, many=True, optional=True, doc="the quantized training traces"),
@@ -378,14 +400,16 @@ def nomad_table(*, table_trials: int, max_actions: int, world: str, worlds: dict
     if best:
         tru = cell.get(("true", best["planner"]))
         orc = cell.get(("oracle", best["planner"]))
+        pas = cell.get(("percept_as_state", best["planner"]))
         lines += ["## Best learned result", "",
                   f"{DISPLAY[best['learner']]} with {best['planner']}: {best['mean']:.3f} ± {best['sd']:.3f} "
                   f"(z {_fmt(best['z'], sign=True)}) over {best['n']} trials, against "
                   f"{_fmt(tru['mean'] if tru else None, 3)} for the true model and "
                   f"{_fmt(orc['mean'] if orc else None, 3)} for the oracle-label model: efficiency "
                   f"{_fmt(best['efficiency'], 2)} against the oracle, "
-                  f"{_fmt(best['mean'] / tru['mean'] if tru and tru['mean'] else None, 2)} against the true model. "
-                  f"The thesis's best: SMTC cbf 0.33 against 0.65 true (0.51 of it).", ""]
+                  f"{_fmt(best['mean'] / tru['mean'] if tru and tru['mean'] else None, 2)} against the true model; "
+                  f"the model with no hidden state (percept = state) earns {_fmt(pas['mean'] if pas else None, 3)} "
+                  f"with the same planner. The thesis's best: SMTC cbf 0.33 against 0.65 true (0.51 of it).", ""]
         best_all = best_learned(summary_all)
         if best_all:
             lines += [f"Over all {n_trials} trials the best learned cell is {DISPLAY[best_all['learner']]} with "
@@ -397,6 +421,14 @@ def nomad_table(*, table_trials: int, max_actions: int, world: str, worlds: dict
         lines.append(f"| {DISPLAY.get(lrn, lrn)} | "
                      + " | ".join(_fmt(cell[(lrn, p)]["efficiency"]) if (lrn, p) in cell else "–" for p in PLANNERS)
                      + " |")
+    same = identical_to(runs, "percept_as_state")
+    if same:
+        lines += ["", "Learned models whose runs equal those of the percept = state model (no hidden state) from every "
+                  "start state, in every trial and with every planner: "
+                  + ", ".join(f"{DISPLAY.get(lrn, lrn)} ({k}/{n} trials)" for lrn, (k, n) in same.items())
+                  + ". With as many k-means symbols in use as states to learn (12), SMTC's K-1 cuts of its spanning "
+                  "tree are exactly the edges between different symbols, so the c, cb, cf and cbf variants return the "
+                  "percept partition.", ""]
     lines += ["", f"## Distributions over all {n_trials} trials (exploration seeds)", "",
               "z against all random runs of those trials; the rewards are far from Gaussian (most runs either go "
               "straight to the goal or never reach it), so look at the quantiles.", ""]

@@ -109,6 +109,7 @@ def test_baselines_true_row_is_the_shortest_path_and_the_report(quantized):
         assert got["actions"].to_list() == dist, p
     assert runs.filter(pl.col("learner") == "random")["run"].unique().sort().to_list() == [0, 1, 2]
     assert set(runs.filter(pl.col("learner") == "uninformed")["planner"]) == set(PROTOCOL["planners"])
+    assert set(runs.filter(pl.col("learner") == "percept_as_state")["planner"]) == set(PROTOCOL["planners"])
     # the report over two "trials" (the same rows relabelled), with the thesis's rows beside ours
     items = [Item({"trial": t}, runs.with_columns(pl.lit(t, pl.Int32).alias("trial"))) for t in (0, 1)]
     rep = nomad_table.func(baselines=items, table_trials=2, max_actions=10, world="A", worlds={},
