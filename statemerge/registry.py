@@ -36,6 +36,8 @@ STAGES = [
     "statemerge.stages.arm_baselines",
     "statemerge.stages.arm_dynamics",
     "statemerge.stages.arm_report",
+    "statemerge.stages.nomad_sim", "statemerge.stages.nomad_evaluate", "statemerge.stages.nomad_baselines",
+    "statemerge.stages.nomad_table", "statemerge.stages.nomad_aliasing",
 ]
 
 COMMANDS = ["statemerge.datasets.inspect:inspect_command"]
