@@ -15,9 +15,10 @@ from typing import Any
 
 import click
 
-from statemerge.pipeline.config import Config, Instance, Plan, build_plan, load_config
+from statemerge.pipeline.config import Config, load_config
 from statemerge.pipeline.errors import ConfigError, StageFailed, StatemergeError, UsageError
 from statemerge.pipeline.execute import load_registry
+from statemerge.pipeline.plan import Instance, Plan, build_plan
 from statemerge.pipeline.runner import EXECUTORS, InstanceResult, run_plan
 from statemerge.pipeline.stage import REGISTRY, Table
 from statemerge.pipeline.store import STORE_ENV, Artifact, ArtifactStore

@@ -1,49 +1,60 @@
-"""The experiment config (``pipeline.toml`` plus its includes) and its expansion into a plan.
+"""Loading the experiment config: ``pipeline.toml``, its includes, and ``--set`` overrides.
 
-An experiment is a DAG of *nodes*; each node names a registered stage, its params and
-where its inputs come from.  Sweep *axes* declared on the experiment turn a node into
-many small keyed instances (one per coordinate); a node with fewer axes than an input
-gathers that input (see docs/writing-stages.md).  The plan gives every instance its
-cache key = hash(stage, code version, canonical params, input keys).
+The config is found as git and dvc find theirs: ``--config FILE``, else ``$STATEMERGE_CONFIG``,
+else the first ``pipeline.toml`` in the current folder or a folder above it. Relative paths in it
+(``include``, ``store``, ``file:`` inputs) are resolved from that file's folder, the *root*.
+
+Merge rule (docs/config.md): the root file and every included file are merged table by table,
+recursively, so a second file can add nodes, mappings or worlds to a table another file started.
+A value that is not a table (a string, number, array, ...) may be set by one file only; setting
+it twice is an error naming both files and the key. The plan built from a loaded config lives in
+:mod:`statemerge.pipeline.plan`.
 """
 
 from __future__ import annotations
 
+import copy
 import glob
-import hashlib
-import itertools
 import os
-import re
 import tomllib
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from statemerge.pipeline.codeversion import STORE_FORMAT, code_version
-from statemerge.pipeline.errors import ConfigError, ParamError
-from statemerge.pipeline.params import canonical_json
-from statemerge.pipeline.stage import FILE, MCAP, FileKind, StageDef, get_stage
+from statemerge.pipeline.errors import ConfigError
 
-__all__ = ["Config", "load_config", "Plan", "Instance", "Binding", "build_plan", "parse_override", "CONFIG_ENV",
-           "instance_key", "stage_code_version"]
+__all__ = ["Config", "load_config", "find_config", "Override", "parse_override", "CONFIG_ENV", "CONFIG_NAME",
+           "MAX_DEPTH", "shorten"]
 
 CONFIG_ENV = "STATEMERGE_CONFIG"
+CONFIG_NAME = "pipeline.toml"
+#: deepest nesting of tables and arrays accepted in a config or --set value (the real configs use 5)
+MAX_DEPTH = 32
+#: largest config file read (a config is text of a few KB; this stops /dev/zero or a log given by mistake)
+MAX_BYTES = 8 << 20
+
 _NODE_FIELDS = {"stage", "params", "inputs", "over", "description"}
 _EXP_FIELDS = {"description", "axes", "nodes"}
 _PIPELINE_FIELDS = {"registry", "store", "include", "jobs"}
 #: tables an included file may add: experiments, named log mappings, world definitions (polygons, ...)
 _INCLUDE_SECTIONS = ("experiments", "sources", "worlds")
-_TEMPLATE = re.compile(r"\$\{([A-Za-z_]\w*)((?:\.\w+)*)\}")
+_ROOT_SECTIONS = ("pipeline", *_INCLUDE_SECTIONS)
+
+
+def shorten(text: str, limit: int = 80) -> str:
+    """``text`` on one line, cut to ``limit`` characters (error messages quote user values)."""
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 @dataclass
 class Config:
-    """A loaded config: where it came from and its merged tables."""
+    """A loaded config: the root file, its merged tables, and which file set each key."""
 
     path: Path
     data: dict[str, Any]
-    origins: dict[str, Path]  # experiment name -> file that declared it
+    origins: dict[tuple[str, ...], Path]  # key path -> the file that set it (tables: that started it)
 
     @property
     def root(self) -> Path:
@@ -72,472 +83,325 @@ class Config:
     def sources(self) -> dict[str, Any]:
         return self.data.get("sources", {})
 
+    def origin(self, *path: str) -> Path:
+        """The file that set ``path`` (or the closest enclosing table); the root file by default."""
+        for n in range(len(path), 0, -1):
+            p = self.origins.get(tuple(path[:n]))
+            if p is not None:
+                return p
+        return self.path
+
+    def where(self, *path: str) -> str:
+        """``FILE: a.b.c``, the prefix of an error about the key ``path``."""
+        return f"{self.origin(*path)}: {'.'.join(path)}"
+
     def lookup(self, dotted: str, where: str) -> Any:
         """Resolve an ``@a.b.c`` reference to a table of the config."""
         cur: Any = self.data
         for part in dotted.split("."):
             if not isinstance(cur, Mapping) or part not in cur:
-                raise ConfigError(f"{where}: reference '@{dotted}' names no table of the config")
+                raise ConfigError(f"{where}: reference '@{shorten(dotted)}' names no table of the config")
             cur = cur[part]
         return cur
 
+    def with_table_overrides(self, overrides: Sequence[Override]) -> Config:
+        """A copy in which ``--set @a.b.c=V`` overrides have set config values (for one run's plan)."""
+        if not overrides:
+            return self
+        data = dict(self.data)
+        copied: set[str] = set()
+        for o in overrides:
+            head = o.path[0]
+            if head not in data or not isinstance(data[head], Mapping):
+                raise ConfigError(f"{o.where}: '@{head}' names no table of the config")
+            if head not in copied:
+                data[head] = copy.deepcopy(data[head])
+                copied.add(head)
+            cur = data
+            for i, part in enumerate(o.path[:-1]):
+                nxt = cur.get(part)
+                if not isinstance(nxt, dict):
+                    what = "names no table of the config" if nxt is None else "is not a table"
+                    raise ConfigError(f"{o.where}: '@{'.'.join(o.path[: i + 1])}' {what}")
+                cur = nxt
+            cur[o.path[-1]] = o.value
+        return Config(self.path, data, self.origins)
+
+
+# ---------------------------------------------------------------- reading files
+
+def find_config(path: str | os.PathLike[str] | None = None) -> Path:
+    """The config file: ``path``, ``$STATEMERGE_CONFIG``, or ``pipeline.toml`` here or in a folder above."""
+    given = path or os.environ.get(CONFIG_ENV)
+    if given:
+        return Path(given).resolve()
+    here = Path.cwd().resolve()
+    for folder in (here, *here.parents):
+        if (folder / CONFIG_NAME).is_file():
+            return folder / CONFIG_NAME
+    raise ConfigError(f"no {CONFIG_NAME} in {here} or any folder above it "
+                      f"(give --config FILE or set ${CONFIG_ENV})")
+
 
 def _read_toml(path: Path) -> dict[str, Any]:
+    """Parse one TOML file; every way it can be wrong is a one-line ConfigError naming it."""
     try:
         with open(path, "rb") as fh:
-            return tomllib.load(fh)
+            raw = fh.read(MAX_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(f"config file '{path}' not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file '{path}' is a folder, not a TOML file") from None
+    except OSError as exc:
+        raise ConfigError(f"config file '{path}' cannot be read: {exc.strerror or exc}") from None
+    if len(raw) > MAX_BYTES:
+        raise ConfigError(f"config file '{path}': larger than {MAX_BYTES >> 20} MiB; a TOML config is expected")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file '{path}': not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset "
+                          f"{exc.start}); a TOML config is expected") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config file '{path}': invalid TOML: {exc}") from None
+        raise ConfigError(f"config file '{path}': invalid TOML: {shorten(str(exc), 160)}") from None
+    except RecursionError:
+        raise ConfigError(f"config file '{path}': invalid TOML: values nested too deeply "
+                          f"(more than {MAX_DEPTH} levels are not accepted)") from None
+    deep = _too_deep(data)
+    if deep is not None:
+        raise ConfigError(f"config file '{path}': {shorten(deep)}: nested more than {MAX_DEPTH} levels deep")
+    return data
+
+
+def _too_deep(value: Any, limit: int = MAX_DEPTH) -> str | None:
+    """The dotted path where ``value`` nests tables/arrays deeper than ``limit``, else None."""
+    todo: list[tuple[Any, str, int]] = [(value, "", 0)]
+    while todo:
+        v, where, depth = todo.pop()
+        if depth > limit:
+            return where or "(top)"
+        if isinstance(v, Mapping):
+            todo.extend((x, f"{where}.{k}" if where else str(k), depth + 1) for k, x in v.items())
+        elif isinstance(v, list):
+            todo.extend((x, f"{where}[{i}]", depth + 1) for i, x in enumerate(v))
+    return None
+
+
+def _record(origins: dict[tuple[str, ...], Path], value: Any, path: tuple[str, ...], file: Path) -> None:
+    origins.setdefault(path, file)
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            _record(origins, v, (*path, k), file)
+
+
+def merge_tables(dst: dict[str, Any], src: Mapping[str, Any], file: Path,
+                 origins: dict[tuple[str, ...], Path], path: tuple[str, ...] = ()) -> None:
+    """Merge ``src`` (read from ``file``) into ``dst``: tables recursively, other values once only."""
+    for k, v in src.items():
+        p = (*path, k)
+        if k not in dst:
+            dst[k] = v
+            _record(origins, v, p, file)
+        elif isinstance(dst[k], dict) and isinstance(v, Mapping):
+            merge_tables(dst[k], v, file, origins, p)
+        else:
+            first, key = origins.get(p, file), ".".join(p)
+            if isinstance(dst[k], dict) or isinstance(v, Mapping):
+                here, there = ("a table", "a value") if isinstance(v, Mapping) else ("a value", "a table")
+                raise ConfigError(f"{file}: '{key}' is {here} here but {there} in {first}")
+            raise ConfigError(f"{file}: '{key}' is already set in {first} (tables merge across files, "
+                              f"but a value may be set in one file only)")
 
 
 def load_config(path: str | os.PathLike[str] | None = None) -> Config:
-    """Load ``pipeline.toml`` (or ``$STATEMERGE_CONFIG``) and merge its ``include`` files."""
-    p = Path(path or os.environ.get(CONFIG_ENV) or "pipeline.toml").resolve()
+    """Load the config (see :func:`find_config`), merge its ``include`` files, check its structure."""
+    p = find_config(path)
     data = _read_toml(p)
-    pipe = data.get("pipeline", {})
-    if not isinstance(pipe, Mapping):
-        raise ConfigError(f"{p}: [pipeline] must be a table")
-    unknown = set(pipe) - _PIPELINE_FIELDS
-    if unknown:
-        raise ConfigError(f"{p}: unknown field 'pipeline.{sorted(unknown)[0]}' "
-                          f"(allowed: {', '.join(sorted(_PIPELINE_FIELDS))})")
-    origins = {name: p for name in data.get("experiments", {})}
-    for pattern in pipe.get("include", []):
-        for inc in sorted(glob.glob(str(p.parent / pattern))):
-            extra = _read_toml(Path(inc))
-            for section in _INCLUDE_SECTIONS:
-                for name, table in extra.get(section, {}).items():
-                    if name in data.setdefault(section, {}):
-                        raise ConfigError(f"{inc}: {section}.{name} is already defined")
-                    data[section][name] = table
-                    if section == "experiments":
-                        origins[name] = Path(inc)
-            bad = set(extra) - set(_INCLUDE_SECTIONS)
-            if bad:
-                raise ConfigError(f"{inc}: included files may only hold "
-                                  f"{', '.join(f'[{x}]' for x in _INCLUDE_SECTIONS)}, found [{sorted(bad)[0]}]")
+    bad = sorted(set(data) - set(_ROOT_SECTIONS))
+    if bad:
+        raise ConfigError(f"{p}: unknown table [{bad[0]}] (allowed: {', '.join(f'[{s}]' for s in _ROOT_SECTIONS)})")
+    origins: dict[tuple[str, ...], Path] = {}
+    _record(origins, data, (), p)
+    _check_pipeline(p, data.get("pipeline", {}))
+    for inc in _includes(p, data.get("pipeline", {}).get("include", [])):
+        extra = _read_toml(inc)
+        bad = sorted(set(extra) - set(_INCLUDE_SECTIONS))
+        if bad:
+            raise ConfigError(f"{inc}: included files may only hold "
+                              f"{', '.join(f'[{x}]' for x in _INCLUDE_SECTIONS)}, found [{bad[0]}]")
+        merge_tables(data, extra, inc, origins)
     cfg = Config(p, data, origins)
+    for section in _INCLUDE_SECTIONS:
+        if not isinstance(data.get(section, {}), Mapping):
+            raise ConfigError(f"{cfg.where(section)}: expected a table, found {shorten(repr(data[section]))}")
     for name, exp in cfg.experiments.items():
         _check_experiment(cfg, name, exp)
     return cfg
 
 
+def _includes(root: Path, patterns: Iterable[str]) -> list[Path]:
+    out: list[Path] = []
+    for pattern in patterns:
+        full = pattern if os.path.isabs(pattern) else str(root.parent / pattern)
+        found = sorted(Path(f).resolve() for f in glob.glob(full))
+        if not found and not glob.has_magic(pattern):
+            raise ConfigError(f"{root}: pipeline.include: '{shorten(pattern)}' matches no file")
+        out.extend(f for f in found if f != root and f not in out)
+    return out
+
+
+def _check_pipeline(p: Path, pipe: Any) -> None:
+    where = f"{p}: pipeline"
+    if not isinstance(pipe, Mapping):
+        raise ConfigError(f"{where}: [pipeline] must be a table, found {shorten(repr(pipe))}")
+    unknown = set(pipe) - _PIPELINE_FIELDS
+    if unknown:
+        raise ConfigError(f"{p}: unknown field 'pipeline.{sorted(unknown)[0]}' "
+                          f"(allowed: {', '.join(sorted(_PIPELINE_FIELDS))})")
+    for fld in ("registry", "include"):
+        if fld in pipe:
+            v = pipe[fld]
+            if not (isinstance(v, list) and all(isinstance(x, str) and x for x in v)):
+                raise ConfigError(f"{where}.{fld}: expected a list of strings, found {shorten(repr(v))}")
+    if "registry" in pipe and not pipe["registry"]:
+        raise ConfigError(f"{where}.registry: expected at least one registry module, found []")
+    if "store" in pipe and not (isinstance(pipe["store"], str) and pipe["store"]):
+        raise ConfigError(f"{where}.store: expected a folder path (string), found {shorten(repr(pipe['store']))}")
+    if "jobs" in pipe:
+        j = pipe["jobs"]
+        if isinstance(j, bool) or not isinstance(j, int) or j < 1:
+            raise ConfigError(f"{where}.jobs: expected an int >= 1, found {shorten(repr(j))}")
+
+
 def _check_experiment(cfg: Config, name: str, exp: Any) -> None:
-    where = f"{cfg.origins.get(name, cfg.path)}: experiments.{name}"
+    where = cfg.where("experiments", name)
     if not isinstance(exp, Mapping):
-        raise ConfigError(f"{where} must be a table")
+        raise ConfigError(f"{where} must be a table, found {shorten(repr(exp))}")
     unknown = set(exp) - _EXP_FIELDS
     if unknown:
         allowed = ", ".join(sorted(_EXP_FIELDS))
-        raise ConfigError(f"{where}: unknown field '{sorted(unknown)[0]}' (allowed: {allowed})")
+        raise ConfigError(f"{where}: unknown field '{shorten(sorted(unknown)[0])}' (allowed: {allowed})")
+    if "description" in exp and not isinstance(exp["description"], str):
+        raise ConfigError(f"{where}.description: expected a string, found {shorten(repr(exp['description']))}")
+    if "axes" in exp and not isinstance(exp["axes"], Mapping):
+        raise ConfigError(f"{where}.axes: expected a table of axes, found {shorten(repr(exp['axes']))}")
     nodes = exp.get("nodes")
     if not isinstance(nodes, Mapping) or not nodes:
-        raise ConfigError(f"{where}.nodes: expected a table of nodes, found {type(nodes).__name__}")
+        raise ConfigError(f"{where}.nodes: expected a table of nodes, found {shorten(repr(nodes))}")
     for nname, node in nodes.items():
-        nwhere = f"{where}.nodes.{nname}"
+        nwhere = cfg.where("experiments", name, "nodes", nname)
         if not isinstance(node, Mapping):
-            raise ConfigError(f"{nwhere} must be a table")
+            raise ConfigError(f"{nwhere} must be a table, found {shorten(repr(node))}")
         bad = set(node) - _NODE_FIELDS
         if bad:
             allowed = ", ".join(sorted(_NODE_FIELDS))
-            raise ConfigError(f"{nwhere}: unknown field '{sorted(bad)[0]}' (allowed: {allowed})")
+            raise ConfigError(f"{nwhere}: unknown field '{shorten(sorted(bad)[0])}' (allowed: {allowed})")
         if not isinstance(node.get("stage"), str):
-            raise ConfigError(f"{nwhere}.stage: expected a stage name (string), found {node.get('stage')!r}")
+            found = shorten(repr(node.get("stage")))
+            raise ConfigError(f"{nwhere}.stage: expected a stage name (string), found {found}")
         for fld, typ in (("params", Mapping), ("inputs", Mapping), ("over", list)):
             if fld in node and not isinstance(node[fld], typ):
                 raise ConfigError(f"{nwhere}.{fld}: expected a {'table' if typ is Mapping else 'list'}, "
-                                  f"found {node[fld]!r}")
+                                  f"found {shorten(repr(node[fld]))}")
+        if "description" in node and not isinstance(node["description"], str):
+            raise ConfigError(f"{nwhere}.description: expected a string, found {shorten(repr(node['description']))}")
+        for a in node.get("over", []):
+            if not isinstance(a, str):
+                raise ConfigError(f"{nwhere}.over: expected a list of axis names, found {shorten(repr(a))}")
+        for slot, ref in node.get("inputs", {}).items():
+            if not (isinstance(ref, str) or ref is False):
+                raise ConfigError(f"{nwhere}.inputs.{slot}: expected \"node.output\", \"file:path\" or false, "
+                                  f"got {shorten(repr(ref))}")
 
 
-def parse_override(text: str) -> tuple[str, str, Any]:
-    """``NODE.PARAM=VALUE`` -> (node, param, value). VALUE is read as TOML, else as a string."""
-    if "=" not in text or "." not in text.split("=", 1)[0]:
-        raise ConfigError(f"--set expects NODE.PARAM=VALUE, got '{text}'")
-    lhs, raw = text.split("=", 1)
-    node, param = lhs.split(".", 1)
-    try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw
-    return node.strip(), param.strip(), value
-
-
-# ---------------------------------------------------------------- plan
+# ---------------------------------------------------------------- --set overrides
 
 @dataclass(frozen=True)
-class ExternalFile:
-    """An input file or folder outside the store, keyed by its content hash."""
+class Override:
+    """One ``--set`` argument.
 
-    path: Path
-    key: str
+    target: a node name, ``"axes"``, or ``"@"`` for a table of the config.
+    path:   the param and the keys inside it (node), the axis (axes), or the table's key path (@).
+    """
 
-
-@dataclass(frozen=True)
-class Binding:
-    """Where an input slot's data comes from: instances' outputs, or an external file."""
-
-    refs: tuple[tuple[Instance, str], ...] = ()
-    external: ExternalFile | None = None
-    many: bool = False
-
-    def keys(self) -> Any:
-        if self.external is not None:
-            return ["file", self.external.key]
-        ks = [[i.key, out] for i, out in self.refs]
-        return ks if self.many else ks[0]
-
-
-@dataclass(eq=False)
-class Instance:
-    """One keyed unit of work: a node at one sweep coordinate."""
-
-    node: str
-    stage: StageDef
-    coords: dict[str, Any]
-    params: dict[str, Any]
-    inputs: dict[str, Binding | None]
-    key: str = ""
-    code_version: str = ""
+    text: str
+    target: str
+    path: tuple[str, ...]
+    value: Any
 
     @property
-    def label(self) -> str:
-        if not self.coords:
-            return self.node
-        return f"{self.node}[{','.join(f'{k}={_fmt(v)}' for k, v in self.coords.items())}]"
-
-    def upstream(self) -> list[Instance]:
-        out = []
-        for b in self.inputs.values():
-            if b is not None:
-                out.extend(i for i, _ in b.refs)
-        return out
+    def where(self) -> str:
+        return f"--set {shorten(self.text)}"
 
 
-def _fmt(v: Any) -> str:
-    if isinstance(v, Mapping):
-        return str(v.get("name", canonical_json(v)))
-    return str(v)
+_LOOKS_TOML = ("[", "{", '"', "'")
 
 
-@dataclass
-class Plan:
-    """All instances of an experiment in topological order."""
+def parse_override(text: str) -> Override:
+    """``NODE.PARAM[.KEY...]=VALUE``, ``axes.AXIS=VALUE`` or ``@TABLE.KEY...=VALUE``.
 
-    experiment: str
-    instances: list[Instance]
-    nodes: dict[str, list[Instance]] = field(default_factory=dict)
-    node_order: list[str] = field(default_factory=list)
-
-    def closure(self, targets: Sequence[Instance]) -> list[Instance]:
-        """The targets and everything upstream of them, in plan order."""
-        need: set[int] = set()
-        stack = list(targets)
-        while stack:
-            inst = stack.pop()
-            if id(inst) in need:
-                continue
-            need.add(id(inst))
-            stack.extend(inst.upstream())
-        return [i for i in self.instances if id(i) in need]
-
-
-_code_cache: dict[str, tuple[str, list[str]]] = {}
+    The key is read as a TOML dotted key (quote a key holding a dot); VALUE is read as a TOML
+    value, or else taken as a plain string (``--set smtc.variant=cb``).
+    """
+    where = f"--set {shorten(text)}"
+    lhs, eq, raw = text.partition("=")
+    lhs = lhs.strip()
+    is_table = lhs.startswith("@")
+    if is_table:
+        lhs = lhs[1:]
+    path = _parse_key(lhs) if eq else None
+    if path is None or len(path) < 2:
+        raise ConfigError(f"{where}: expected NODE.PARAM=VALUE, axes.AXIS=VALUE or @TABLE.KEY=VALUE")
+    value = _parse_value(raw.strip(), where)
+    if is_table:
+        return Override(text, "@", path, value)
+    if path[0] == "axes" and len(path) != 2:
+        raise ConfigError(f"{where}: an axes override sets a whole axis: axes.AXIS=[values]")
+    return Override(text, path[0], path[1:], value)
 
 
-def stage_code_version(sd: StageDef) -> str:
-    if sd.module not in _code_cache:
-        roots = ("statemerge", sd.module.split(".")[0])
-        _code_cache[sd.module] = code_version(sd.module, roots)
-    return _code_cache[sd.module][0]
+def _parse_key(lhs: str) -> tuple[str, ...] | None:
+    if not lhs or "\n" in lhs:
+        return None
+    try:
+        doc = tomllib.loads(f"{lhs} = 0")
+    except (tomllib.TOMLDecodeError, RecursionError):
+        return None
+    path: list[str] = []
+    cur: Any = doc
+    while isinstance(cur, dict):
+        if len(cur) != 1:
+            return None
+        (k, cur), = cur.items()
+        path.append(k)
+    return tuple(path)
 
 
-def stage_modules(sd: StageDef) -> list[str]:
-    stage_code_version(sd)
-    return _code_cache[sd.module][1]
+def _parse_value(raw: str, where: str) -> Any:
+    try:
+        doc = tomllib.loads(f"v = {raw}")
+    except tomllib.TOMLDecodeError as exc:
+        if raw.startswith(_LOOKS_TOML):
+            raise ConfigError(f"{where}: VALUE is not valid TOML: {shorten(str(exc))}") from None
+        return raw
+    except RecursionError:
+        raise ConfigError(f"{where}: VALUE is nested too deeply (at most {MAX_DEPTH} levels)") from None
+    if set(doc) != {"v"}:
+        raise ConfigError(f"{where}: VALUE must be one TOML value")
+    if _too_deep(doc["v"]) is not None:
+        raise ConfigError(f"{where}: VALUE is nested too deeply (at most {MAX_DEPTH} levels)")
+    return doc["v"]
 
 
-_file_hash_cache: dict[tuple[str, int, int], str] = {}
+def __getattr__(name: str) -> Any:
+    """The plan model used to live here: keep ``from statemerge.pipeline.config import build_plan`` working."""
+    if name in {"Plan", "Instance", "Binding", "ExternalFile", "build_plan"}:
+        from statemerge.pipeline import plan
 
+        return getattr(plan, name)
+    if name in {"instance_key", "stage_code_version", "stage_modules", "hash_external"}:
+        from statemerge.pipeline import keys
 
-def hash_external(path: Path, where: str) -> str:
-    """sha256 over a file, or over a folder's files (relative names + bytes), like DVC."""
-    if not path.exists():
-        raise ConfigError(f"{where}: input file '{path}' not found")
-    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
-    h = hashlib.sha256()
-    for f in files:
-        st = f.stat()
-        ck = (str(f), st.st_size, st.st_mtime_ns)
-        if ck not in _file_hash_cache:
-            fh = hashlib.sha256()
-            with open(f, "rb") as fp:
-                for chunk in iter(lambda: fp.read(1 << 20), b""):
-                    fh.update(chunk)
-            _file_hash_cache[ck] = fh.hexdigest()
-        rel = f.name if f == path else str(f.relative_to(path))
-        h.update(rel.encode() + b"\0" + _file_hash_cache[ck].encode())
-    return h.hexdigest()
-
-
-def _axis_values(where: str, spec: Any) -> list[Any]:
-    if isinstance(spec, list):
-        if not spec:
-            raise ConfigError(f"{where}: an axis needs at least one value")
-        return spec
-    if isinstance(spec, Mapping) and set(spec) == {"range"}:
-        r = spec["range"]
-        if not (isinstance(r, list) and 2 <= len(r) <= 3 and all(isinstance(x, int) for x in r)):
-            raise ConfigError(f"{where}: range must be [start, stop] or [start, stop, step] of ints, got {r!r}")
-        vals = list(range(*r))
-        if not vals:
-            raise ConfigError(f"{where}: range {r} is empty")
-        return vals
-    raise ConfigError(f"{where}: expected a list of values or {{range = [start, stop]}}, got {spec!r}")
-
-
-def _template_axes(value: Any) -> set[str]:
-    if isinstance(value, str):
-        return {m.group(1) for m in _TEMPLATE.finditer(value)}
-    if isinstance(value, Mapping):
-        return set().union(*(_template_axes(v) for v in value.values())) if value else set()
-    if isinstance(value, list):
-        return set().union(*(_template_axes(v) for v in value)) if value else set()
-    return set()
-
-
-def _substitute(value: Any, coords: Mapping[str, Any], cfg: Config, where: str) -> Any:
-    if isinstance(value, str):
-        m = _TEMPLATE.fullmatch(value)
-        if m:
-            return _field(coords[m.group(1)], m.group(2), where, value)
-        if _TEMPLATE.search(value):
-            return _TEMPLATE.sub(lambda mm: str(_field(coords[mm.group(1)], mm.group(2), where, value)), value)
-        if value.startswith("@") and len(value) > 1:
-            return cfg.lookup(value[1:], where)
-        return value
-    if isinstance(value, Mapping):
-        out: dict[str, Any] = {}
-        if "*" in value:
-            splice = _substitute(value["*"], coords, cfg, where)
-            if not isinstance(splice, Mapping):
-                raise ConfigError(f"{where}: '*' must resolve to a table, got {splice!r}")
-            out.update(splice)
-        for k, v in value.items():
-            if k != "*":
-                out[k] = _substitute(v, coords, cfg, f"{where}.{k}")
-        return out
-    if isinstance(value, list):
-        return [_substitute(v, coords, cfg, where) for v in value]
-    return value
-
-
-def _field(value: Any, path: str, where: str, text: str) -> Any:
-    for part in [p for p in path.split(".") if p]:
-        if not isinstance(value, Mapping) or part not in value:
-            raise ConfigError(f"{where}: '{text}': the axis value {value!r} has no field '{part}'")
-        value = value[part]
-    return value
-
-
-def _compatible(slot_type: Any, out_type_name: str) -> bool:
-    if isinstance(slot_type, FileKind):
-        if slot_type is FILE:
-            return out_type_name in (FILE.name, MCAP.name)
-        return out_type_name == slot_type.name
-    return slot_type.name == out_type_name
-
-
-def instance_key(stage: str, code: str, params: Mapping[str, Any], inputs: Mapping[str, Binding | None]) -> str:
-    """The cache key: hash of (stage, code version, canonical params, input keys)."""
-    return hashlib.sha256(canonical_json({
-        "format": STORE_FORMAT,
-        "stage": stage,
-        "code": code,
-        "params": params,
-        "inputs": {s: (b.keys() if b is not None else None) for s, b in inputs.items()},
-    }).encode()).hexdigest()
-
-
-def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> Plan:
-    """Expand an experiment into keyed instances (validating every param first)."""
-    if experiment not in cfg.experiments:
-        known = ", ".join(sorted(cfg.experiments)) or "none"
-        raise ConfigError(f"{cfg.path}: unknown experiment '{experiment}' (known: {known})")
-    exp = cfg.experiments[experiment]
-    where0 = f"{cfg.origins.get(experiment, cfg.path)}: experiments.{experiment}"
-    nodes_spec: dict[str, dict[str, Any]] = {n: {**v, "params": dict(v.get("params", {}))}
-                                            for n, v in exp["nodes"].items()}
-    axes_spec = dict(exp.get("axes", {}))
-    for text in overrides:
-        node, param, value = parse_override(text)
-        if node == "axes":
-            axes_spec[param] = value
-        elif node not in nodes_spec:
-            raise ConfigError(f"--set {text}: experiment '{experiment}' has no node '{node}' "
-                              f"(nodes: {', '.join(nodes_spec)})")
-        else:
-            nodes_spec[node]["params"][param] = value
-    axes = {a: _axis_values(f"{where0}.axes.{a}", v) for a, v in axes_spec.items()}
-    axis_order = list(axes)
-
-    stages: dict[str, StageDef] = {}
-    for n, spec in nodes_spec.items():
-        if "${" in spec["stage"]:
-            raise ConfigError(f"{where0}.nodes.{n}.stage: templated stage names are not supported, "
-                              f"got '{spec['stage']}'")
-        stages[n] = get_stage(spec["stage"])
-    out_types = {n: {o: out.type_name for o, out in sd.outputs.items()} for n, sd in stages.items()}
-
-    # --- wiring (node level)
-    wiring: dict[str, dict[str, tuple[str, str] | ExternalFile | None]] = {}
-    for n, spec in nodes_spec.items():
-        sd = stages[n]
-        nwhere = f"{where0}.nodes.{n}"
-        given = dict(spec.get("inputs", {}))
-        bad = set(given) - set(sd.inputs)
-        if bad:
-            raise ConfigError(f"{nwhere}.inputs: stage '{sd.name}' has no input '{sorted(bad)[0]}' "
-                              f"(inputs: {', '.join(sd.inputs) or 'none'})")
-        w: dict[str, tuple[str, str] | ExternalFile | None] = {}
-        for slot, inp in sd.inputs.items():
-            ref = given.get(slot)
-            if ref is False:  # explicitly unwired
-                if not inp.optional:
-                    raise ConfigError(f"{nwhere}.inputs.{slot}: false leaves the input unwired, but stage "
-                                      f"'{sd.name}' requires '{slot}'")
-                w[slot] = None
-                continue
-            if ref is None:
-                cands = [(m, o) for m in nodes_spec if m != n for o, t in out_types[m].items()
-                         if _compatible(inp.type, t)]
-                if len(cands) == 1:
-                    w[slot] = cands[0]
-                elif not cands and inp.optional:
-                    w[slot] = None
-                elif not cands:
-                    raise ConfigError(f"{nwhere}.inputs.{slot}: no node of the experiment produces "
-                                      f"'{inp.type_name}'; wire it with inputs = {{{slot} = \"node.output\"}}")
-                else:
-                    names = ", ".join(f"{m}.{o}" for m, o in cands)
-                    raise ConfigError(f"{nwhere}.inputs.{slot}: several nodes produce '{inp.type_name}' ({names}); "
-                                      f"choose one with inputs = {{{slot} = \"node.output\"}}")
-                continue
-            if not isinstance(ref, str):
-                raise ConfigError(f"{nwhere}.inputs.{slot}: expected \"node.output\", \"file:path\" or false, "
-                                  f"got {ref!r}")
-            if ref.startswith("file:"):
-                if inp.type is not FILE:
-                    raise ConfigError(f"{nwhere}.inputs.{slot}: a file: input needs a FILE slot, "
-                                      f"but '{slot}' takes '{inp.type_name}'")
-                p = Path(ref[5:])
-                p = p if p.is_absolute() else cfg.root / p
-                w[slot] = ExternalFile(p, hash_external(p, f"{nwhere}.inputs.{slot}"))
-                continue
-            m, _, o = ref.partition(".")
-            if m not in nodes_spec or m == n:
-                raise ConfigError(f"{nwhere}.inputs.{slot}: '{ref}' names no other node of the experiment")
-            outs = out_types[m]
-            if not o:
-                matching = [oo for oo, t in outs.items() if _compatible(inp.type, t)]
-                if len(matching) != 1:
-                    raise ConfigError(f"{nwhere}.inputs.{slot}: node '{m}' has {len(matching)} outputs of type "
-                                      f"'{inp.type_name}'; name one as '{m}.OUTPUT'")
-                o = matching[0]
-            if o not in outs:
-                raise ConfigError(f"{nwhere}.inputs.{slot}: node '{m}' (stage '{stages[m].name}') has no output "
-                                  f"'{o}' (outputs: {', '.join(outs)})")
-            if not _compatible(inp.type, outs[o]):
-                raise ConfigError(f"{nwhere}.inputs.{slot}: '{ref}' is '{outs[o]}', but the slot takes "
-                                  f"'{inp.type_name}'")
-            w[slot] = (m, o)
-        wiring[n] = w
-
-    # --- topological order of nodes
-    order: list[str] = []
-    state: dict[str, int] = {}
-
-    def visit(n: str, path: list[str]) -> None:
-        if state.get(n) == 2:
-            return
-        if state.get(n) == 1:
-            raise ConfigError(f"{where0}: the nodes form a cycle: {' -> '.join(path + [n])}")
-        state[n] = 1
-        for ref in wiring[n].values():
-            if isinstance(ref, tuple):
-                visit(ref[0], path + [n])
-        state[n] = 2
-        order.append(n)
-
-    for n in nodes_spec:
-        visit(n, [])
-
-    # --- axes per node
-    node_axes: dict[str, list[str]] = {}
-    for n in order:
-        spec = nodes_spec[n]
-        nwhere = f"{where0}.nodes.{n}"
-        used = _template_axes(spec["params"])
-        unknown = used - set(axes)
-        if unknown:
-            raise ConfigError(f"{nwhere}.params: '${{{sorted(unknown)[0]}}}' names no axis of the experiment "
-                              f"(axes: {', '.join(axes) or 'none'})")
-        if "over" in spec:
-            over = spec["over"]
-            bad = [a for a in over if a not in axes]
-            if bad:
-                raise ConfigError(f"{nwhere}.over: '{bad[0]}' is not an axis of the experiment")
-            missing = used - set(over)
-            if missing:
-                raise ConfigError(f"{nwhere}.over: params use axis '{sorted(missing)[0]}' that 'over' leaves out")
-            mine = set(over)
-        else:
-            mine = set(used)
-            for ref in wiring[n].values():
-                if isinstance(ref, tuple):
-                    mine |= set(node_axes[ref[0]])
-        node_axes[n] = [a for a in axis_order if a in mine]
-        for slot, ref in wiring[n].items():
-            if isinstance(ref, tuple) and not set(node_axes[ref[0]]) <= mine and not stages[n].inputs[slot].many:
-                extra = sorted(set(node_axes[ref[0]]) - mine)
-                raise ConfigError(f"{nwhere}.inputs.{slot}: '{ref[0]}' varies over {extra} but node '{n}' does not, "
-                                  f"and stage '{stages[n].name}' input '{slot}' does not gather (many=False)")
-
-    # --- instances
-    plan = Plan(experiment=experiment, instances=[], node_order=order)
-    index: dict[str, list[tuple[dict[str, Any], Instance]]] = {}
-    for n in order:
-        sd = stages[n]
-        spec = nodes_spec[n]
-        nwhere = f"{where0}.nodes.{n}"
-        cv = stage_code_version(sd)
-        index[n] = []
-        plan.nodes[n] = []
-        my_axes = node_axes[n]
-        for combo in itertools.product(*(axes[a] for a in my_axes)):
-            coords = dict(zip(my_axes, combo))
-            raw = _substitute(spec["params"], coords, cfg, f"{nwhere}.params")
-            try:
-                params = sd.validate_params(raw)
-            except ParamError as exc:
-                raise ParamError(f"{nwhere}: {exc}") from None
-            inputs: dict[str, Binding | None] = {}
-            for slot, ref in wiring[n].items():
-                many = sd.inputs[slot].many
-                if ref is None:
-                    inputs[slot] = None
-                elif isinstance(ref, ExternalFile):
-                    inputs[slot] = Binding(external=ref, many=many)
-                else:
-                    m, o = ref
-                    shared = [a for a in node_axes[m] if a in coords]
-                    refs = tuple((inst, o) for c, inst in index[m]
-                                 if all(c[a] == coords[a] for a in shared))
-                    inputs[slot] = Binding(refs=refs, many=many)
-            inst = Instance(node=n, stage=sd, coords=coords, params=params, inputs=inputs, code_version=cv)
-            inst.key = instance_key(sd.name, cv, params, inputs)
-            index[n].append((coords, inst))
-            plan.nodes[n].append(inst)
-            plan.instances.append(inst)
-    return plan
+        return getattr(keys, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

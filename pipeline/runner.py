@@ -15,9 +15,10 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from statemerge.pipeline.config import Instance, Plan, stage_modules
 from statemerge.pipeline.errors import StageFailed, UsageError
 from statemerge.pipeline.execute import InputSpec, Task, execute, load_registry
+from statemerge.pipeline.keys import stage_modules
+from statemerge.pipeline.plan import Instance, Plan
 from statemerge.pipeline.store import ArtifactStore
 
 __all__ = ["Executor", "SerialExecutor", "LocalExecutor", "EXECUTORS", "RunResult", "run_plan", "make_task"]

@@ -14,9 +14,10 @@ from typing import Any
 
 import pyarrow.parquet as pq
 
-from statemerge.pipeline.config import Binding, Instance, Plan, instance_key, stage_code_version
 from statemerge.pipeline.errors import ParamError
+from statemerge.pipeline.keys import instance_key, stage_code_version
 from statemerge.pipeline.params import Param
+from statemerge.pipeline.plan import Binding, Instance, Plan
 from statemerge.pipeline.runner import run_plan
 from statemerge.pipeline.schema import validate_table
 from statemerge.pipeline.stage import FileKind, Input, Item, Mcap, Output, StageDef, Table

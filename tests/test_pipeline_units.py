@@ -50,13 +50,27 @@ def test_param_check_hook() -> None:
         validate_params("ingest", p, {"mapping": {}})
 
 
+def _ov(text: str) -> tuple:
+    o = parse_override(text)
+    return (o.target, *o.path, o.value)
+
+
 def test_override_parsing() -> None:
-    assert parse_override("smtc.k=5") == ("smtc", "k", 5)
-    assert parse_override("smtc.variant=cb") == ("smtc", "variant", "cb")
-    assert parse_override("axes.trial=[0, 1]") == ("axes", "trial", [0, 1])
-    assert parse_override('a.b="x y"') == ("a", "b", "x y")
+    assert _ov("smtc.k=5") == ("smtc", "k", 5)
+    assert _ov("smtc.variant=cb") == ("smtc", "variant", "cb")
+    assert _ov("axes.trial=[0, 1]") == ("axes", "trial", [0, 1])
+    assert _ov('a.b="x y"') == ("a", "b", "x y")
+    assert _ov("ingest.mapping.obs.compass=4") == ("ingest", "mapping", "obs", "compass", 4)
+    assert _ov('ingest.mapping."a.b"=1') == ("ingest", "mapping", "a.b", 1)
+    assert _ov("@sources.wallfollow.obs.compass=4") == ("@", "sources", "wallfollow", "obs", "compass", 4)
     with pytest.raises(ConfigError, match="NODE.PARAM=VALUE"):
         parse_override("nodot=1")
+    with pytest.raises(ConfigError, match=r"^--set smtc.k=\[1,: VALUE is not valid TOML"):
+        parse_override("smtc.k=[1,")
+    with pytest.raises(ConfigError, match="whole axis"):
+        parse_override("axes.world.k=3")
+    with pytest.raises(ConfigError, match=r"^--set a.b=.*nested too deeply"):
+        parse_override("a.b=" + "[" * 3000 + "]" * 3000)
 
 
 def test_validate_table_casts_and_rejects() -> None:
