@@ -11,15 +11,21 @@ import os
 import re
 import sys
 import traceback
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import click
 
-from statemerge.pipeline.config import Config, load_config
+from statemerge.pipeline.codeversion import configured_kernel_cache
+from statemerge.pipeline.config import Config, load_config, shorten
 from statemerge.pipeline.errors import ConfigError, StageFailed, StatemergeError, UsageError
 from statemerge.pipeline.execute import load_registry
-from statemerge.pipeline.plan import Instance, Plan, build_plan
+from statemerge.pipeline.filetypes import describe_file
+from statemerge.pipeline.keys import stage_modules
+from statemerge.pipeline.plan import Binding, Instance, Plan, build_plan
 from statemerge.pipeline.runner import EXECUTORS, InstanceResult, run_plan
+from statemerge.pipeline.runs import forget_run, record_run, recorded_runs
 from statemerge.pipeline.stage import REGISTRY, Table
 from statemerge.pipeline.store import STORE_ENV, Artifact, ArtifactStore
 
@@ -34,20 +40,55 @@ class Ctx:
     @property
     def cfg(self) -> Config:
         if self._cfg is None:
-            self._cfg = load_config(self.config_path)
-            load_registry(self._cfg.registry, [str(self._cfg.root)])
+            cfg = load_config(self.config_path)
+            try:
+                load_registry(cfg.registry, [str(cfg.root)])
+            except UsageError as exc:
+                raise UsageError(f"{cfg.where('pipeline', 'registry')}: {exc}") from None
+            self._cfg = cfg
         return self._cfg
+
+    def _store_location(self) -> tuple[str, str]:
+        """The store (a folder, or a URL) and where it was given, for errors."""
+        if self.store_path:
+            return self.store_path, f"--store {self.store_path}"
+        if os.environ.get(STORE_ENV):
+            return os.environ[STORE_ENV], f"${STORE_ENV}={os.environ[STORE_ENV]}"
+        try:
+            cfg = self.cfg
+        except ConfigError:
+            return "artifacts", "the default store ./artifacts"
+        raw = cfg.data.get("pipeline", {}).get("store")
+        if raw is not None:
+            return raw if "://" in raw else str(cfg.store), cfg.where("pipeline", "store")
+        return str(cfg.store), f"the default store {cfg.store}"
 
     @property
     def store(self) -> ArtifactStore:
-        if self.store_path:
-            return ArtifactStore(self.store_path)
-        if os.environ.get(STORE_ENV):
-            return ArtifactStore(os.environ[STORE_ENV])
-        try:
-            return ArtifactStore(self.cfg.store)
-        except ConfigError:
-            return ArtifactStore("artifacts")
+        return ArtifactStore(self._store_location()[0])
+
+    def writable_store(self) -> ArtifactStore:
+        """The store, its folder created if missing; a folder that cannot be one is a one-line usage error."""
+        location, source = self._store_location()
+        if "://" not in location:  # a URL is the store backend's business
+            _check_store_folder(Path(location), source)
+        return ArtifactStore(location)
+
+
+def _check_store_folder(path: Path, source: str) -> None:
+    full = path.resolve()
+    for folder in (full, *full.parents):
+        if folder.exists():
+            if not folder.is_dir():
+                where = "is" if folder == full else f"would be inside '{folder}', which is"
+                raise UsageError(f"{source}: the store folder '{path}' {where} a file, not a folder")
+            break
+    try:
+        full.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{source}: cannot create the store folder '{path}': {exc.strerror or exc}") from None
+    if not os.access(full, os.W_OK | os.X_OK):
+        raise UsageError(f"{source}: the store folder '{path}' is not writable")
 
 
 def _echo_json(obj: Any) -> None:
@@ -68,7 +109,7 @@ def cli(ctx: click.Context, config: str | None, store: str | None, debug: bool) 
 
 # ---------------------------------------------------------------- run
 
-def _targets(cfg: Config, target: str, overrides: tuple[str, ...]) -> tuple[Plan, list[Instance]]:
+def _targets(cfg: Config, target: str, overrides: Sequence[str]) -> tuple[Plan, list[Instance]]:
     exp, _, node = target.partition(":")
     plan = build_plan(cfg, exp, overrides)
     if not node:
@@ -109,24 +150,64 @@ def _parse_coords(node: str) -> tuple[str, dict[str, str]]:
 def run(obj: Ctx, target: str, overrides: tuple[str, ...], jobs: int | None, executor: str,
         force: tuple[str, ...], as_json: bool, quiet: bool) -> None:
     """Run EXPERIMENT, or EXPERIMENT:NODE (and what it needs)."""
-    cfg = obj.cfg
-    plan, targets = _targets(cfg, target, overrides)
-    store = obj.store
-    store.clean_tmp(older_than_s=3600)
-    from statemerge.pipeline.progress import Progress
+    finished: list[InstanceResult] = []  # as they complete, so a failed run still reports them
+    store: ArtifactStore | None = None
+    try:
+        cfg = obj.cfg
+        plan, targets = _targets(cfg, target, overrides)
+        store = obj.writable_store()
+        store.clean_tmp(older_than_s=3600)
+        _record(store, plan.experiment, overrides, cfg)
+        from statemerge.pipeline.progress import Progress
 
-    with Progress(enabled=not (quiet or as_json)) as prog:
-        result = run_plan(plan, store, targets, registry=cfg.registry, sys_path=[str(cfg.root)],
-                          executor=executor, jobs=jobs or cfg.jobs, on_event=prog.event, force=force)
+        with Progress(enabled=not (quiet or as_json)) as prog:
+            result = run_plan(plan, store, targets, registry=cfg.registry, sys_path=[str(cfg.root)],
+                              executor=executor, jobs=jobs or cfg.jobs, force=force,
+                              on_event=_run_events(prog, finished))
+    except StatemergeError as exc:
+        if as_json:
+            _echo_json({
+                "experiment": target.partition(":")[0], "target": target, "status": "failed",
+                "exit_code": exc.exit_code, "error": str(exc),
+                **{k: sum(r.status == k for r in finished) for k in ("ran", "cached", "reused")},
+                "instances": [_result_json(r, store) for r in finished] if store is not None else [],
+            })
+        raise
     if as_json:
         _echo_json({
-            "experiment": plan.experiment, "target": target, "wall_s": round(result.wall_s, 3),
+            "experiment": plan.experiment, "target": target, "status": "ok", "wall_s": round(result.wall_s, 3),
             "ran": result.count("ran"), "cached": result.count("cached"), "reused": result.count("reused"),
             "instances": [_result_json(r, store) for r in result.results],
         })
         return
     click.echo(f"{target}: {result.count('ran')} ran, {result.count('cached')} cached, "
                f"{result.count('reused')} reused by another run, in {result.wall_s:.2f}s  (store {store.root})")
+
+
+def _record(store: ArtifactStore, experiment: str, overrides: Sequence[str], cfg: Config) -> None:
+    """Record a --set run so that gc keeps its artifacts (pipeline/runs.py)."""
+    try:
+        record_run(store.root, experiment, overrides, cfg.path)
+    except OSError as exc:
+        click.echo(f"warning: could not record the run in {store.root}: {exc.strerror or exc} "
+                   f"(gc will not keep its artifacts)", err=True)
+
+
+def _run_events(prog: Any, finished: list[InstanceResult]) -> Any:
+    """The runner's event callback: collects results, announces a cold numba compile once."""
+    kc = configured_kernel_cache()
+    pending = [kc] if kc is not None and kc.cold else []
+
+    def on_event(kind: str, obj: Any, done: int, total: int) -> None:
+        if kind == "start":
+            if pending and set(stage_modules(obj.stage)) & set(pending[0].modules):
+                prog.note(f"compiling numeric kernels (the first run of this code version pays a few seconds "
+                          f"once; they are cached in {pending.pop().path})")
+        else:
+            finished.append(obj)
+        prog.event(kind, obj, done, total)
+
+    return on_event
 
 
 def _result_json(r: InstanceResult, store: ArtifactStore) -> dict[str, Any]:
@@ -139,35 +220,45 @@ def _result_json(r: InstanceResult, store: ArtifactStore) -> dict[str, Any]:
 
 # ---------------------------------------------------------------- ls / show
 
-def _reachable(cfg: Config, experiment: str | None) -> dict[str, str]:
-    """key -> experiment for every instance of the config's experiments (default params)."""
-    out: dict[str, str] = {}
-    for name in cfg.experiments:
-        if experiment and name != experiment:
-            continue
-        for inst in build_plan(cfg, name).instances:
-            out.setdefault(inst.key, name)
-    return out
+def _plan_keys(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> set[str]:
+    return {inst.key for inst in build_plan(cfg, experiment, overrides).instances}
 
 
 def _art_row(art: Artifact) -> dict[str, Any]:
     m = art.manifest
     return {"key": art.key, "stage": art.stage, "label": m.get("label"), "created": m.get("created"),
+            "experiment": m.get("experiment"), "params": m.get("params", {}),
             "wall_time_s": m.get("wall_time_s"), "path": str(art.path),
             "files": {o: {"path": str(art.path / f["name"]), "bytes": f["bytes"], "rows": f.get("rows")}
                       for o, f in m.get("files", {}).items()}}
 
 
+def _fmt_params(params: dict[str, Any], limit: int = 90) -> str:
+    """``k=4 variant=cbf mapping={...}``: a param's value in compact JSON, long tables and lists elided."""
+    parts = []
+    for k, v in sorted(params.items()):
+        text = json.dumps(v, sort_keys=True, separators=(",", ":"), default=str)
+        if len(text) > 24 and isinstance(v, dict | list):
+            text = "{...}" if isinstance(v, dict) else f"[...{len(v)}]"
+        parts.append(f"{k}={shorten(text, 32)}")
+    return shorten(" ".join(parts), limit) if parts else "-"
+
+
 @cli.command("ls")
 @click.option("--stage", "stage_name", default=None, help="Only artifacts of this stage.")
 @click.option("--experiment", default=None, help="Only artifacts reachable from this experiment.")
+@click.option("--set", "overrides", multiple=True, metavar="NODE.PARAM=VALUE",
+              help="With --experiment: the artifacts of that experiment run with these overrides.")
 @click.option("--json", "as_json", is_flag=True)
 @click.pass_obj
-def ls_cmd(obj: Ctx, stage_name: str | None, experiment: str | None, as_json: bool) -> None:
-    """List artifacts in the store."""
+def ls_cmd(obj: Ctx, stage_name: str | None, experiment: str | None, overrides: tuple[str, ...],
+           as_json: bool) -> None:
+    """List artifacts in the store, with their params."""
+    if overrides and not experiment:
+        raise UsageError("ls --set needs --experiment EXPERIMENT (the overrides apply to that experiment's plan)")
     arts = [a for a in obj.store.iter_artifacts() if stage_name is None or a.stage == stage_name]
     if experiment:
-        keep = _reachable(obj.cfg, experiment)
+        keep = _plan_keys(obj.cfg, experiment, overrides)
         arts = [a for a in arts if a.key in keep]
     rows = [_art_row(a) for a in arts]
     if as_json:
@@ -175,11 +266,12 @@ def ls_cmd(obj: Ctx, stage_name: str | None, experiment: str | None, as_json: bo
         return
     for r in rows:
         size = sum(f["bytes"] for f in r["files"].values())
-        click.echo(f"{r['key'][:12]}  {r['stage']:<20} {str(r['label']):<48} {size:>10} B  {r['created']}")
+        click.echo(f"{r['key'][:12]}  {r['stage']:<20} {str(r['label']):<40} {size:>10} B  {r['created']}  "
+                   f"{_fmt_params(r['params'])}")
     click.echo(f"{len(rows)} artifacts in {obj.store.root}")
 
 
-def _resolve_ref(obj: Ctx, ref: str) -> list[Artifact]:
+def _resolve_ref(obj: Ctx, ref: str, overrides: Sequence[str] = ()) -> list[Artifact]:
     store = obj.store
     if re.fullmatch(r"[0-9a-f]{4,64}", ref):
         arts = store.find(ref)
@@ -188,10 +280,11 @@ def _resolve_ref(obj: Ctx, ref: str) -> list[Artifact]:
         return arts
     if ":" not in ref:
         raise UsageError(f"REF must be a key prefix (hex) or EXPERIMENT:NODE[axis=value,...], got '{ref}'")
-    plan, insts = _targets(obj.cfg, ref, ())
+    plan, insts = _targets(obj.cfg, ref, overrides)
     arts = [a for a in (store.get(i.stage.name, i.key) for i in insts) if a is not None]
     if not arts:
-        raise UsageError(f"{ref}: not computed yet in {store.root}; run `pipeline run {ref}`")
+        sets = "".join(f" --set {o}" for o in overrides)
+        raise UsageError(f"{ref}{sets}: not computed yet in {store.root}; run `pipeline run {ref}{sets}`")
     return arts
 
 
@@ -235,24 +328,30 @@ def _table_outputs(art: Artifact) -> dict[str, Any]:
 @cli.command()
 @click.argument("ref")
 @click.option("--rows", "n_rows", default=5, show_default=True, help="Rows of each table to show.")
+@click.option("--set", "overrides", multiple=True, metavar="NODE.PARAM=VALUE",
+              help="With EXPERIMENT:NODE: the instance of the run with these overrides.")
 @click.option("--json", "as_json", is_flag=True)
 @click.pass_obj
-def show(obj: Ctx, ref: str, n_rows: int, as_json: bool) -> None:
+def show(obj: Ctx, ref: str, n_rows: int, overrides: tuple[str, ...], as_json: bool) -> None:
     """Show an artifact: manifest, schema, lineage, first rows (REF = key prefix or EXPERIMENT:NODE)."""
     import pyarrow.parquet as pq
 
     try:
         _ = obj.cfg  # loads the registry, for schema summaries
     except ConfigError:
-        pass
-    arts = _resolve_ref(obj, ref)
-    docs = []
+        if ":" in ref:
+            raise
+    arts = _resolve_ref(obj, ref, overrides)
+    docs: list[dict[str, Any]] = []
     heads: dict[tuple[str, str], Any] = {}  # (key, output) -> first rows, for the text view
     for art in arts:
         schemas = _table_outputs(art)
         tables = {}
+        outputs = {}
         for out, f in art.manifest["files"].items():
             path = art.path / f["name"]
+            outputs[out] = {"path": str(path), "bytes": f["bytes"], "type": f.get("type"),
+                            "content": "Parquet table" if path.suffix == ".parquet" else describe_file(path)}
             if path.suffix != ".parquet":
                 continue
             table = pq.read_table(path)
@@ -267,7 +366,7 @@ def show(obj: Ctx, ref: str, n_rows: int, as_json: bool) -> None:
             if decl is not None and decl.summary is not None:
                 entry["summary"] = decl.summary(table)
             tables[out] = entry
-        docs.append({"manifest": art.manifest, "path": str(art.path), "tables": tables,
+        docs.append({"manifest": art.manifest, "path": str(art.path), "tables": tables, "outputs": outputs,
                      "lineage": _lineage(obj.store, art)})
     if as_json:
         _echo_json(docs if len(docs) > 1 else docs[0])
@@ -288,8 +387,10 @@ def show(obj: Ctx, ref: str, n_rows: int, as_json: bool) -> None:
             click.echo("  " + line)
         for out, f in m["files"].items():
             rows = f", {f['rows']} rows" if "rows" in f else ""
-            click.echo(f"output {out}: {f['name']} ({f['bytes']} bytes{rows})")
             t = d["tables"].get(out)
+            what = "" if t is not None else f", {d['outputs'][out]['content']}"
+            click.echo(f"output {out}: {f['name']} ({f['bytes']} bytes{rows}{what})")
+            click.echo(f"  path: {d['outputs'][out]['path']}")
             if t is None:
                 continue
             click.echo("  schema: " + ", ".join(f"{c['name']}:{c['type']}" for c in t["schema"]))
@@ -305,6 +406,12 @@ def show(obj: Ctx, ref: str, n_rows: int, as_json: bool) -> None:
 
 # ---------------------------------------------------------------- dag / gc / sources / stages
 
+def _binding_source(b: Binding) -> str:
+    if b.external is not None:
+        return f"file:{b.external.path}"
+    return f"{b.refs[0][0].node}.{b.refs[0][1]}"
+
+
 @cli.command()
 @click.argument("experiment")
 @click.option("--set", "overrides", multiple=True, metavar="NODE.PARAM=VALUE")
@@ -314,12 +421,12 @@ def dag(obj: Ctx, experiment: str, overrides: tuple[str, ...], as_json: bool) ->
     """Show an experiment's DAG and what of it is cached."""
     plan = build_plan(obj.cfg, experiment, overrides)
     store = obj.store
-    rows = []
+    rows: list[dict[str, Any]] = []
     for n in plan.node_order:
         insts = plan.nodes[n]
         cached = sum(store.exists(i.stage.name, i.key) for i in insts)
-        ups = sorted({f"{b.refs[0][0].node}.{b.refs[0][1]}" if b.refs else f"file:{b.external.path}"
-                      for i in insts[:1] for b in i.inputs.values() if b is not None and (b.refs or b.external)})
+        ups = sorted({_binding_source(b) for i in insts[:1] for b in i.inputs.values()
+                      if b is not None and (b.refs or b.external is not None)})
         rows.append({"node": n, "stage": insts[0].stage.name, "kind": insts[0].stage.kind,
                      "axes": list(insts[0].coords), "instances": len(insts), "cached": cached, "inputs": ups})
     if as_json:
@@ -334,19 +441,67 @@ def dag(obj: Ctx, experiment: str, overrides: tuple[str, ...], as_json: bool) ->
 
 @cli.command()
 @click.option("--dry-run", is_flag=True, help="Only list what would be removed.")
+@click.option("--forget-runs", is_flag=True,
+              help="Forget the recorded --set runs first: keep only what the experiments reach with their own params.")
 @click.pass_obj
-def gc(obj: Ctx, dry_run: bool) -> None:
-    """Remove artifacts unreachable from the current config (and dead writers' temp dirs)."""
-    keep = _reachable(obj.cfg, None)
+def gc(obj: Ctx, dry_run: bool, forget_runs: bool) -> None:
+    """Remove artifacts that neither the config's experiments nor a recorded --set run reach.
+
+    An experiment (or recorded run) that cannot be planned now, e.g. because an input file is
+    missing, is skipped with a warning, and the artifacts it created are kept.
+    """
+    cfg = obj.cfg
     store = obj.store
-    doomed = [a for a in store.iter_artifacts() if a.key not in keep]
+    runs = recorded_runs(store.root)
+    if forget_runs:
+        for rec in runs:
+            click.echo(f"{'would forget' if dry_run else 'forgot'} run: {rec.label}")
+            if not dry_run:
+                forget_run(rec)
+        runs = []
+    keep: set[str] = set()
+    protect: set[str] = set()  # experiments whose plan failed: keep what they created
+    for name in cfg.experiments:
+        try:
+            keep |= _plan_keys(cfg, name)
+        except UsageError as exc:
+            protect.add(name)
+            click.echo(f"warning: experiment '{name}' cannot be planned, so its artifacts are kept: {exc}", err=True)
+    for rec in runs:
+        if rec.experiment not in cfg.experiments:
+            click.echo(f"{'would forget' if dry_run else 'forgot'} run of a removed experiment: {rec.label}")
+            if not dry_run:
+                forget_run(rec)
+            continue
+        try:
+            keep |= _plan_keys(cfg, rec.experiment, rec.overrides)
+        except UsageError as exc:
+            protect.add(rec.experiment)
+            click.echo(f"warning: recorded run '{rec.label}' cannot be planned, so the artifacts of experiment "
+                       f"'{rec.experiment}' are kept (drop the record with gc --forget-runs): {exc}", err=True)
+    doomed = [a for a in store.iter_artifacts() if a.key not in keep and a.manifest.get("experiment") not in protect]
     for a in doomed:
         click.echo(f"{'would remove' if dry_run else 'removed'} {a.stage} {a.key[:12]} {a.manifest.get('label')}")
         if not dry_run:
             store.remove(a)
     tmp = 0 if dry_run else store.clean_tmp()
     click.echo(f"{len(doomed)} artifacts {'to remove' if dry_run else 'removed'}, {tmp} temp dirs cleaned; "
-               f"{len(keep)} reachable keys kept")
+               f"{len(keep)} reachable keys kept ({len(cfg.experiments)} experiments, {len(runs)} recorded runs)")
+
+
+@cli.command("runs")
+@click.option("--json", "as_json", is_flag=True)
+@click.pass_obj
+def runs_cmd(obj: Ctx, as_json: bool) -> None:
+    """List the recorded --set runs of the store (which gc keeps)."""
+    recs = recorded_runs(obj.store.root)
+    if as_json:
+        _echo_json([{"experiment": r.experiment, "overrides": list(r.overrides), "config": r.config,
+                     "first": r.first, "last": r.last} for r in recs])
+        return
+    for r in recs:
+        click.echo(f"{r.last}  {r.label}")
+    click.echo(f"{len(recs)} recorded runs in {obj.store.root}")
 
 
 def _print_stage(sd: Any) -> None:

@@ -17,15 +17,15 @@ import copy
 import glob
 import os
 import tomllib
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from statemerge.pipeline.errors import ConfigError
 
-__all__ = ["Config", "load_config", "find_config", "Override", "parse_override", "CONFIG_ENV", "CONFIG_NAME",
-           "MAX_DEPTH", "shorten"]
+__all__ = ["Config", "load_config", "assemble_config", "included_files", "read_toml", "find_config", "Override",
+           "parse_override", "CONFIG_ENV", "CONFIG_NAME", "MAX_DEPTH", "shorten"]
 
 CONFIG_ENV = "STATEMERGE_CONFIG"
 CONFIG_NAME = "pipeline.toml"
@@ -143,7 +143,7 @@ def find_config(path: str | os.PathLike[str] | None = None) -> Path:
                       f"(give --config FILE or set ${CONFIG_ENV})")
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
+def read_toml(path: Path) -> dict[str, Any]:
     """Parse one TOML file; every way it can be wrong is a one-line ConfigError naming it."""
     try:
         with open(path, "rb") as fh:
@@ -201,7 +201,7 @@ def merge_tables(dst: dict[str, Any], src: Mapping[str, Any], file: Path,
     for k, v in src.items():
         p = (*path, k)
         if k not in dst:
-            dst[k] = v
+            dst[k] = copy.deepcopy(v)  # later merges write into it: never into a caller's table
             _record(origins, v, p, file)
         elif isinstance(dst[k], dict) and isinstance(v, Mapping):
             merge_tables(dst[k], v, file, origins, p)
@@ -217,15 +217,22 @@ def merge_tables(dst: dict[str, Any], src: Mapping[str, Any], file: Path,
 def load_config(path: str | os.PathLike[str] | None = None) -> Config:
     """Load the config (see :func:`find_config`), merge its ``include`` files, check its structure."""
     p = find_config(path)
-    data = _read_toml(p)
+    data = read_toml(p)
+    return assemble_config(p, data, lambda: [(inc, read_toml(inc)) for inc in
+                                             included_files(p, data.get("pipeline", {}).get("include", []))])
+
+
+def assemble_config(p: Path, data: dict[str, Any],
+                    includes: Callable[[], Sequence[tuple[Path, dict[str, Any]]]]) -> Config:
+    """The config of root file ``p`` (already parsed as ``data``) and its included files (parsed, in
+    order; called once the root file's [pipeline] is checked): merged and checked."""
     bad = sorted(set(data) - set(_ROOT_SECTIONS))
     if bad:
         raise ConfigError(f"{p}: unknown table [{bad[0]}] (allowed: {', '.join(f'[{s}]' for s in _ROOT_SECTIONS)})")
     origins: dict[tuple[str, ...], Path] = {}
     _record(origins, data, (), p)
     _check_pipeline(p, data.get("pipeline", {}))
-    for inc in _includes(p, data.get("pipeline", {}).get("include", [])):
-        extra = _read_toml(inc)
+    for inc, extra in includes():
         bad = sorted(set(extra) - set(_INCLUDE_SECTIONS))
         if bad:
             raise ConfigError(f"{inc}: included files may only hold "
@@ -240,7 +247,8 @@ def load_config(path: str | os.PathLike[str] | None = None) -> Config:
     return cfg
 
 
-def _includes(root: Path, patterns: Iterable[str]) -> list[Path]:
+def included_files(root: Path, patterns: Iterable[str]) -> list[Path]:
+    """The files the root config's ``include`` patterns name, in order (relative to the root folder)."""
     out: list[Path] = []
     for pattern in patterns:
         full = pattern if os.path.isabs(pattern) else str(root.parent / pattern)

@@ -18,7 +18,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from statemerge.pipeline.codeversion import library_versions
+from statemerge.pipeline.codeversion import configure_kernel_cache, library_versions
 from statemerge.pipeline.errors import StatemergeError, UsageError
 from statemerge.pipeline.schema import TableSchema, validate_table
 from statemerge.pipeline.stage import REGISTRY, Item, Table
@@ -65,14 +65,21 @@ def load_registry(modules: tuple[str, ...] | list[str], sys_path: tuple[str, ...
     for p in sys_path:
         if p not in sys.path:
             sys.path.insert(0, p)
+    stage_modules: list[str] = []
     for name in modules:
         try:
             mod = importlib.import_module(name)
         except ImportError as exc:
             raise UsageError(f"registry module '{name}' cannot be imported: {exc}") from None
-        for sub in getattr(mod, "STAGES", []):
-            if isinstance(sub, str):
-                importlib.import_module(sub)
+        stage_modules.extend(sub for sub in getattr(mod, "STAGES", []) if isinstance(sub, str))
+    configure_kernel_cache(stage_modules)  # before the stage modules import numba (issue 9, D8)
+    for sub in stage_modules:
+        try:
+            importlib.import_module(sub)
+        except ModuleNotFoundError as exc:
+            if exc.name != sub:
+                raise
+            raise UsageError(f"stage module '{sub}' (listed in STAGES of the registry) does not exist") from None
     _loaded.add(key)
 
 

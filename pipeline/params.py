@@ -102,6 +102,11 @@ class Param:
             if not isinstance(value, Mapping):
                 raise bad()
             value = dict(value)
+        if t in (list, dict):
+            at = _non_finite(value)
+            if at is not None:  # nan/inf cannot be part of a cache key (canonical JSON has no nan)
+                raise ParamError(f"stage '{stage}': parameter '{self.name}' must not hold nan or inf, "
+                                 f"found {at[1]} at {self.name}{at[0]}")
         if self.choices is not None and value not in self.choices:
             raise bad()
         for op, lim in ((lambda x, y: x >= y, self.ge), (lambda x, y: x > y, self.gt),
@@ -116,6 +121,20 @@ class Param:
             if out is not None:
                 value = out
         return value
+
+
+def _non_finite(value: Any) -> tuple[str, float] | None:
+    """(where, value) of the first nan/inf float nested in a list/dict param, else None."""
+    todo: list[tuple[Any, str]] = [(value, "")]
+    while todo:
+        v, where = todo.pop(0)
+        if isinstance(v, float) and not math.isfinite(v):
+            return where, v
+        if isinstance(v, Mapping):
+            todo.extend((x, f"{where}.{k}") for k, x in v.items())
+        elif isinstance(v, list | tuple):
+            todo.extend((x, f"{where}[{i}]") for i, x in enumerate(v))
+    return None
 
 
 def _short(value: Any) -> str:

@@ -146,8 +146,11 @@ def _experiment(cfg: Config, experiment: str, overrides: Sequence[Override]) -> 
         nwhere = cfg.where("experiments", experiment, "nodes", n)
         if "${" in spec["stage"]:
             raise ConfigError(f"{nwhere}.stage: templated stage names are not supported, got '{spec['stage']}'")
-        nodes[n] = _Node(n, get_stage(spec["stage"]), nwhere, dict(spec.get("params", {})),
-                         dict(spec.get("inputs", {})), spec.get("over"))
+        try:
+            sd = get_stage(spec["stage"])
+        except ConfigError as exc:
+            raise ConfigError(f"{nwhere}.stage: {exc}") from None
+        nodes[n] = _Node(n, sd, nwhere, dict(spec.get("params", {})), dict(spec.get("inputs", {})), spec.get("over"))
     axes_spec = dict(exp.get("axes", {}))
     axis_blame: dict[str, Override] = {}
     for o in overrides:
@@ -367,20 +370,23 @@ def _params_at(ex: _Experiment, node: _Node, coords: Mapping[str, Any]) -> dict[
     try:
         return node.stage.validate_params(raw)
     except ParamError as exc:
-        culprit = _culprit(node, raw)
-        if culprit is not None:
-            raise ParamError(f"{culprit.where}: node '{node.name}': {exc}") from None
+        bad = _failing_param(node, raw)
+        if bad is not None and node.blame.get(bad):
+            raise ParamError(f"{node.blame[bad][-1].where}: node '{node.name}': {exc}") from None
+        spec = node.params.get(bad) if bad is not None else None
+        if isinstance(spec, str) and spec.startswith("@"):  # the bad value is a table of the config: say which
+            ref = tuple(spec[1:].split("."))
+            raise ParamError(f"{node.where}: {exc} (the value of '{spec}', from {ex.cfg.origin(*ref)})") from None
         raise ParamError(f"{node.where}: {exc}") from None
 
 
-def _culprit(node: _Node, raw: Mapping[str, Any]) -> Override | None:
-    """The --set argument behind a param that fails validation on its own, if any."""
+def _failing_param(node: _Node, raw: Mapping[str, Any]) -> str | None:
+    """A param whose value fails validation on its own (the others at their defaults), if any."""
     for p, v in raw.items():
-        if node.blame.get(p):
-            try:
-                node.stage.validate_params({p: v})
-            except ParamError:
-                return node.blame[p][-1]
+        try:
+            node.stage.validate_params({p: v})
+        except ParamError:
+            return p
     return None
 
 

@@ -52,9 +52,14 @@ class Progress:
 
     def _print(self, text: str) -> None:
         if self._console is not None:
-            self._console.print(text, markup=False)
+            self._console.print(text, markup=False, soft_wrap=True)
         else:
             print(text, file=sys.stderr)
+
+    def note(self, text: str) -> None:
+        """A one-off line in the progress output (e.g. that numba is compiling)."""
+        if self.enabled:
+            self._print(text)
 
     def event(self, kind: str, obj: Any, done: int, total: int) -> None:
         self._total = total

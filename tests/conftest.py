@@ -10,12 +10,19 @@ from pathlib import Path
 
 import pytest
 
+from statemerge.pipeline.codeversion import configure_kernel_cache
+from statemerge.registry import STAGES
+
 TESTS = Path(__file__).parent
 REPO = TESTS.parent
 if str(TESTS) not in sys.path:
     sys.path.insert(0, str(TESTS))  # makes `toyproj` importable for in-process tests
 
 PIPELINE = [sys.executable, "-m", "statemerge"]
+
+# numba compiles into the folder of the current code version, as the CLI does (issue 9, D8); this
+# must happen before a test module imports numba
+configure_kernel_cache(STAGES)
 
 TOY_CONFIG = """
 [pipeline]

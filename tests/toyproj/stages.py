@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 
 import polars as pl
 import pyarrow as pa
 
-from statemerge.pipeline import Input, Item, Json, Param, Table, TableSchema, Text, stage
+from statemerge.pipeline import FILE, Input, Item, Json, Param, Table, TableSchema, Text, stage
 from toyproj.helpers import noisy_counts
 
 COUNTS = TableSchema("toy_counts", (pa.field("i", pa.int64(), False), pa.field("v", pa.int64(), False)))
@@ -51,3 +52,10 @@ def toy_sum(parts: list[Item]) -> dict:
     total = sum(int(p.value["v"].sum()) for p in parts)
     return {"total": pl.DataFrame({"total": [total]}), "coords": [p.coords for p in parts],
             "note": f"{len(parts)} parts, total {total}\n"}
+
+
+@stage(name="toy_file", kind="transform", inputs={"data": Input(FILE)}, outputs={"size": Table(TOTAL)},
+       example=lambda: ({"data": b"abc"}, {}))
+def toy_file(data: Path) -> dict:
+    """The size of an external file or folder entry, in bytes."""
+    return {"size": pl.DataFrame({"total": [data.stat().st_size]})}
