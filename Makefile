@@ -30,6 +30,12 @@ lint: install
 bench: install
 	$(BIN)/python -m bench.run_all
 
+# reliability suites (issue 9) -> bench/reliability/out/*.json; the report (last) renders RELIABILITY.md from all
+.PHONY: reliability
+reliability: install
+	$(BIN)/python -m bench.reliability.bad_config
+	$(BIN)/python -m bench.reliability.report
+
 experiments: install
 	@echo $(EXPERIMENTS)
 

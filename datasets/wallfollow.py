@@ -104,11 +104,22 @@ def world_from_dict(d: dict | World | str) -> World:
         return WORLDS[d]
     if "vertices" not in d:
         raise ValueError("world table needs 'vertices' = [[x, y], ...] in metres")
+    unknown = sorted(set(d) - _WORLD_KEYS)
+    if unknown:
+        raise ValueError(f"unknown key '{unknown[0]}' (allowed: {', '.join(sorted(_WORLD_KEYS - {'name'}))})")
     verts = tuple((float(x), float(y)) for x, y in d["vertices"])
     if len(verts) < 3:
         raise ValueError("world polygon needs at least 3 vertices")
-    return World(str(d.get("name", "world")), verts, int(d.get("field_seed", 0)),
-                 float(d.get("field_sources_per_m", 1.0)))
+    seed = d.get("field_seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"field_seed must be an int >= 0, got {seed!r}")
+    density = d.get("field_sources_per_m", 1.0)
+    if isinstance(density, bool) or not isinstance(density, int | float) or not density > 0:
+        raise ValueError(f"field_sources_per_m must be a number > 0, got {density!r}")
+    return World(str(d.get("name", "world")), verts, seed, float(density))
+
+
+_WORLD_KEYS = {"name", "vertices", "field_seed", "field_sources_per_m"}
 
 
 # Two office-like rooms (corridor walls closed off with cardboard, as in Figs. 6.3 and 6.9):

@@ -72,7 +72,10 @@ def load_registry(modules: tuple[str, ...] | list[str], sys_path: tuple[str, ...
         except ImportError as exc:
             raise UsageError(f"registry module '{name}' cannot be imported: {exc}") from None
         stage_modules.extend(sub for sub in getattr(mod, "STAGES", []) if isinstance(sub, str))
-    configure_kernel_cache(stage_modules)  # before the stage modules import numba (issue 9, D8)
+    try:
+        configure_kernel_cache(stage_modules)  # before the stage modules import numba (issue 9, D8)
+    except OSError as exc:
+        warnings.warn(f"compiled-kernel cache not configured ({exc}); numba's default cache is used", stacklevel=2)
     for sub in stage_modules:
         try:
             importlib.import_module(sub)

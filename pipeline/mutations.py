@@ -12,6 +12,7 @@ the CLI); ``bench/reliability/bad_config.py`` runs a larger set through the real
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import math
 from collections.abc import Iterator, Mapping, Sequence
@@ -28,7 +29,7 @@ from statemerge.pipeline.template import template_axes
 from statemerge.pipeline.testing import bad_values
 
 __all__ = ["ConfigFile", "Mutation", "DELETE", "config_mutations", "apply_mutation", "to_toml", "read_config_files",
-           "plan_outcome", "Outcome"]
+           "plan_outcome", "Outcome", "shrink_axes", "one_per_field"]
 
 
 class _Delete:
@@ -310,6 +311,33 @@ def config_mutations(files: Sequence[ConfigFile]) -> list[Mutation]:
     out.extend(_world_mutations(files))
     out.extend(_merge_mutations(files))
     out.extend(_file_mutations(files))
+    return out
+
+
+def shrink_axes(files: Sequence[ConfigFile]) -> list[ConfigFile]:
+    """The files with every sweep axis cut to its first value: the same fields, a plan of a few instances."""
+    out = []
+    for name, data in files:
+        data = copy.deepcopy(data)
+        for spec in data.get("experiments", {}).values():
+            for a, v in spec.get("axes", {}).items():
+                if isinstance(v, list):
+                    spec["axes"][a] = v[:1]
+                elif isinstance(v, Mapping) and isinstance(v.get("range"), list) and v["range"]:
+                    spec["axes"][a] = {"range": [v["range"][0], v["range"][0] + 1]}
+        out.append((name, data))
+    return out
+
+
+def one_per_field(mutations: Sequence[Mutation]) -> list[Mutation]:
+    """One mutation of each field (file, key), the value chosen by a hash of the key (deterministic)."""
+    by_field: dict[tuple[str, tuple[str, ...]], list[Mutation]] = {}
+    for m in mutations:
+        by_field.setdefault((m.file, m.path), []).append(m)
+    out = []
+    for (f, path), ms in by_field.items():
+        h = int(hashlib.sha256(json.dumps([f, list(path)]).encode()).hexdigest()[:8], 16)
+        out.append(ms[h % len(ms)])
     return out
 
 

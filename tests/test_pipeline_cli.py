@@ -165,11 +165,12 @@ def test_show_and_ls_json(toy: Path) -> None:
     assert all(n["cached"] == n["instances"] for n in dag["nodes"])
 
 
-def test_gc_removes_unreachable(toy: Path) -> None:
+def test_gc_keeps_set_runs_until_forgotten(toy: Path) -> None:
     run_cli(toy, "run", "toy", "--set", "scale.factor=7")
     run_cli(toy, "run", "toy")
-    out = run_cli(toy, "gc").stdout
-    assert "4 artifacts removed" in out
+    assert "0 artifacts removed" in run_cli(toy, "gc").stdout  # the --set run is recorded: its sweep is kept
+    out = run_cli(toy, "gc", "--forget-runs").stdout
+    assert "forgot run: toy --set scale.factor=7" in out and "4 artifacts removed" in out
     assert len(json.loads(run_cli(toy, "ls", "--json").stdout)) == 7
 
 
