@@ -7,7 +7,7 @@ declared params), inputs and over, the ``[sources]`` mappings, the ``[worlds]`` 
 references, templates, files that collide when merged, and whole files that are not TOML. Here one
 mutation per field runs through the loader and planner in this process, on the configs with every
 axis cut to one value (same fields, tiny plans); a few run through the real CLI.
-``bench/reliability/bad_config.py`` runs every mutation through the real CLI.
+``bench/reliability/bad_config.py`` runs them through the real CLI (all, or a seeded sample).
 """
 
 from __future__ import annotations
@@ -103,8 +103,7 @@ def test_cli_nan_inside_a_dict_param(tmp_path: Path) -> None:  # D10
     _one_line_exit_2(p, "perimeter.toml", "'worlds' must not hold nan", "office3.vertices[1][0]")
 
 
-def test_cli_store_under_a_regular_file(tmp_path: Path) -> None:  # D12
-    proj = _project(tmp_path)
-    (proj / "afile").write_text("")
-    p = run_cli(proj, "--store", "afile/store", "run", "smoke_bw_sga:explore", check=False)
+def test_cli_store_under_a_regular_file(toy: Path) -> None:  # D12
+    (toy / "afile").write_text("")
+    p = run_cli(toy, "--store", "afile/store", "run", "toy", check=False)
     _one_line_exit_2(p, "--store afile/store", "is a file, not a folder")

@@ -351,3 +351,13 @@ def test_show_names_binary_outputs(tmp_path: Path) -> None:
     assert describe_file(tmp_path / "j.json") == "JSON, a list of 3 items"
     assert sniff(b"\x89MCAP0\r\n") == "an MCAP log" and sniff(bytes(range(128, 256))) == "binary data"
     assert sniff("héllo".encode()[:2]) == "text"  # a character cut at the end of the head is still text
+
+
+def test_plan_names_still_import_from_config() -> None:
+    """Code that imported the plan model from statemerge.pipeline.config (before the split) keeps working."""
+    from statemerge.pipeline import config, keys, plan
+
+    assert config.build_plan is plan.build_plan and config.Instance is plan.Instance
+    assert config.instance_key is keys.instance_key
+    with pytest.raises(AttributeError):
+        _ = config.no_such_name

@@ -14,8 +14,9 @@ import pytest
 
 from statemerge.pipeline import ConfigError, Param, ParamError, SchemaError, TableSchema
 from statemerge.pipeline.codeversion import module_closure
-from statemerge.pipeline.config import build_plan, load_config, parse_override
+from statemerge.pipeline.config import load_config, parse_override
 from statemerge.pipeline.params import validate_params
+from statemerge.pipeline.plan import build_plan
 from statemerge.pipeline.schema import validate_table
 from statemerge.pipeline.store import ArtifactStore
 

@@ -55,7 +55,7 @@ def toy_sum(parts: list[Item]) -> dict:
 
 
 @stage(name="toy_file", kind="transform", inputs={"data": Input(FILE)}, outputs={"size": Table(TOTAL)},
-       example=lambda: ({"data": b"abc"}, {}))
+       example=lambda: ({"data": b"\x89MCAP0\r\n" + b"\x00" * 8}, {}))  # a FILE example is published as MCAP
 def toy_file(data: Path) -> dict:
     """The size of an external file or folder entry, in bytes."""
     return {"size": pl.DataFrame({"total": [data.stat().st_size]})}
