@@ -254,16 +254,19 @@ def kernel_cache_root() -> Path:
 
 
 def configure_kernel_cache(stage_modules: Iterable[str]) -> KernelCache | None:
-    """Point numba's cache (NUMBA_CACHE_DIR) at this code version's folder, if numba is not imported yet.
+    """Point numba's cache (NUMBA_CACHE_DIR) at this code version's folder, before any kernel is decorated.
 
-    Once numba is imported (by an earlier call, a notebook or a test module) nothing is changed: a
-    kernel keeps the cache folder it was decorated with, and moving it midway would mix folders.
-    Returns what this process uses, or None if it was not chosen here.
+    The first call of a process decides; later calls change nothing. If a project module with kernels
+    was imported already (a notebook, a test module) nothing is changed either: a kernel keeps the
+    cache folder it was decorated with, and moving it midway would mix folders. Returns what this
+    process uses, or None if it was not chosen here.
     """
     global _configured
-    if "numba" in sys.modules:
+    if _configured is not None:
         return _configured
     kc = kernel_cache(stage_modules)
+    if any(m in sys.modules for m in kc.modules):
+        return None
     try:
         kc.path.mkdir(parents=True, exist_ok=True)
         os.utime(kc.path)
@@ -273,6 +276,9 @@ def configure_kernel_cache(stage_modules: Iterable[str]) -> KernelCache | None:
         kc = kernel_cache(stage_modules, Path(tempfile.gettempdir()) / f"statemerge-kernels-{os.getuid()}")
         kc.path.mkdir(parents=True, exist_ok=True)
     os.environ["NUMBA_CACHE_DIR"] = str(kc.path)
+    numba_config = sys.modules.get("numba.core.config")
+    if numba_config is not None:  # numba imported already (no project kernel yet): tell it directly
+        numba_config.CACHE_DIR = str(kc.path)  # type: ignore[attr-defined]
     _prune(kc.path.parent, keep=kc.path)
     _configured = kc
     return kc
