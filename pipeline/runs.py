@@ -3,7 +3,8 @@
 ``pipeline run EXP --set ...`` records its overrides under ``<store>/.runs/``; ``pipeline gc`` keeps
 every artifact that the config's experiments *or any recorded run* reach, so a ``--set`` sweep
 survives a gc. ``pipeline gc --forget-runs`` drops the records first; ``pipeline runs`` lists them.
-A run with no overrides needs no record: the config itself reaches it.
+A run with no overrides needs no record: the config itself reaches it. Records are kept for stores
+on a local filesystem (a store whose root is not a local path records nothing).
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ def _record_path(store_root: Path, experiment: str, overrides: Sequence[str]) ->
 
 def record_run(store_root: Path, experiment: str, overrides: Sequence[str], config: Path) -> RunRecord | None:
     """Record a run with overrides (atomically: written aside, then renamed). None if nothing to record."""
-    if not overrides:
+    if not overrides or not isinstance(store_root, Path):
         return None
     path = _record_path(store_root, experiment, overrides)
     now = datetime.now(UTC).isoformat(timespec="seconds")
@@ -74,6 +75,8 @@ def _read(path: Path) -> RunRecord | None:
 
 def recorded_runs(store_root: Path) -> list[RunRecord]:
     """Every readable run record of the store, oldest first."""
+    if not isinstance(store_root, Path):
+        return []
     folder = store_root / RUNS_DIR
     if not folder.is_dir():
         return []
