@@ -68,7 +68,9 @@ class Param:
         def bad(reason: str | None = None) -> ParamError:
             msg = f"stage '{stage}': parameter '{self.name}' must be {self.constraint()}, got {value!r}"
             if reason:
-                msg = f"stage '{stage}': parameter '{self.name}': {reason} (got {_short(value)})"
+                # a check's reason usually quotes the bad part itself ("..., got integer 1"); else add the value
+                tail = "" if "got " in reason else f" (got {_short(value)})"
+                msg = f"stage '{stage}': parameter '{self.name}': {reason}{tail}"
             return ParamError(msg)
 
         if value is None:
@@ -102,6 +104,11 @@ class Param:
             if not isinstance(value, Mapping):
                 raise bad()
             value = dict(value)
+        if t in (list, dict):
+            at = _non_finite(value)
+            if at is not None:  # nan/inf cannot be part of a cache key (canonical JSON has no nan)
+                raise ParamError(f"stage '{stage}': parameter '{self.name}' must not hold nan or inf, "
+                                 f"found {at[1]} at {self.name}{at[0]}")
         if self.choices is not None and value not in self.choices:
             raise bad()
         for op, lim in ((lambda x, y: x >= y, self.ge), (lambda x, y: x > y, self.gt),
@@ -117,6 +124,20 @@ class Param:
             if out is not None:
                 value = out
         return value
+
+
+def _non_finite(value: Any) -> tuple[str, float] | None:
+    """(where, value) of the first nan/inf float nested in a list/dict param, else None."""
+    todo: list[tuple[Any, str]] = [(value, "")]
+    while todo:
+        v, where = todo.pop(0)
+        if isinstance(v, float) and not math.isfinite(v):
+            return where, v
+        if isinstance(v, Mapping):
+            todo.extend((x, f"{where}.{k}") for k, x in v.items())
+        elif isinstance(v, list | tuple):
+            todo.extend((x, f"{where}[{i}]") for i, x in enumerate(v))
+    return None
 
 
 def _short(value: Any) -> str:

@@ -15,7 +15,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from statemerge.pipeline.errors import ConfigError, SchemaError
+from statemerge.pipeline.errors import ConfigError, SchemaError, shorten
 from statemerge.pipeline.params import Param, validate_params
 from statemerge.pipeline.schema import TableSchema, validate_table
 
@@ -275,5 +275,9 @@ def get_stage(name: str) -> StageDef:
     try:
         return REGISTRY[name]
     except KeyError:
-        known = ", ".join(sorted(REGISTRY)) or "none registered"
-        raise ConfigError(f"unknown stage '{name}' (known: {known})") from None
+        import difflib
+
+        close = difflib.get_close_matches(str(name), sorted(REGISTRY), n=3)
+        hint = (f"did you mean {', '.join(repr(c) for c in close)}?" if close
+                else f"{len(REGISTRY)} stages are registered; `pipeline stages` lists them")
+        raise ConfigError(f"unknown stage '{shorten(name, 60)}' ({hint})") from None

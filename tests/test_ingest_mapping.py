@@ -261,9 +261,9 @@ def test_heading_typo_blames_heading_with_balanced_quotes() -> None:
     with pytest.raises(ParamError) as ei:
         Param("mapping", dict, default={}, check=check_mapping).validate(m, "ingest")
     msg = str(ei.value)
-    assert msg.startswith("stage 'ingest': parameter 'mapping': mapping.obs.heading: expected one of 'atan2', "
-                          "got string 'atan' (got ")
-    assert msg.split(" (got ")[0].count("'") % 2 == 0, msg
+    # the reason quotes the bad value itself, so the wrapper adds no second "(got ...)"
+    assert msg == "stage 'ingest': parameter 'mapping': mapping.obs.heading: expected one of 'atan2', got string 'atan'"
+    assert msg.count("'") % 2 == 0, msg
     # and a heading given without the fields it reads blames the heading too
     m["obs"] = {"topic": "/m", "field": "yaw", "heading": "atan2", "compass": 8}
     with pytest.raises(MappingError, match=r"mapping.obs.heading: needs fields = \[x, y\] beside it"):

@@ -1,1 +1,2 @@
-"""Reliability suites (``make reliability``): fuzzed ingest, and the other suites of issue 9."""
+"""Reliability suites (issue 9, ``make reliability``): each writes ``bench/reliability/out/<suite>.json``;
+``report.py`` renders RELIABILITY.md from all of them."""
