@@ -15,7 +15,7 @@ all: install
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV) || python3 -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e ".[test,dev,bench]"
+	$(BIN)/python -m pip install -q -e ".[test,dev,bench,peers]"
 	@touch $(STAMP)
 
 install: $(STAMP)

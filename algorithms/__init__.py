@@ -7,7 +7,7 @@ Import what you need from here or from the package root (``from statemerge impor
 * :class:`Trace` -- the one trace type (flat ``obs``/``act`` plus episode ``lengths``) and its validator;
 * learners (scikit-learn-style estimators: ``fit(trace)`` -> ``model_``, ``labels_``, ...):
   :class:`SMTC`, :class:`BFMM`, :class:`BaumWelch`, :class:`SGA`, :class:`Counting`, :class:`RingHMM`, and
-  the baselines :class:`Uninformed` and :class:`PerceptAsState`;
+  the baselines :class:`Uninformed`, :class:`PerceptAsState` and :class:`IOAlergia` (AALpy's, optional);
 * :class:`POMDP` -- the model every learner returns and every planner reads;
 * planners: :func:`solve` (``"AP"``, ``"MLS"``, ``"Voting"``, ``"QMDP"``) -> a :class:`Policy` with
   ``action(belief)``; beliefs from :class:`BeliefFilter` (closed loop) or :func:`filter_beliefs` (a whole trace);
@@ -41,6 +41,7 @@ EXPORTS: dict[str, str] = {
     "RingHMM": "statemerge.algorithms.ring_hmm",
     "Uninformed": "statemerge.algorithms.baselines",
     "PerceptAsState": "statemerge.algorithms.baselines",
+    "IOAlergia": "statemerge.algorithms.baselines",
     "KMeansQuantizer": "statemerge.algorithms.quantize",
     "Codebook": "statemerge.algorithms.quantize",
     "Policy": "statemerge.algorithms.planners",
@@ -60,6 +61,7 @@ __all__ = [
     "Codebook",
     "Counting",
     "InvalidParameterError",
+    "IOAlergia",
     "KMeansQuantizer",
     "Learner",
     "ModelCheckError",
@@ -85,7 +87,7 @@ __all__ = [
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs; never executed
     from statemerge.algorithms._validation import InvalidParameterError
     from statemerge.algorithms.base import Learner, NotFittedError
-    from statemerge.algorithms.baselines import PerceptAsState, Uninformed
+    from statemerge.algorithms.baselines import IOAlergia, PerceptAsState, Uninformed
     from statemerge.algorithms.baum_welch import BaumWelch
     from statemerge.algorithms.bfmm import BFMM
     from statemerge.algorithms.checks import check_learner, check_planner

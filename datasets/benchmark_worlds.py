@@ -40,6 +40,7 @@ __all__ = [
     "make_world",
     "ExplorationTrace",
     "sample_exploration",
+    "PROTOCOLS",
     "BenchmarkEnv",
 ]
 
@@ -180,20 +181,35 @@ def _sample(rng: np.random.Generator, p: np.ndarray) -> int:
     return int(min(np.searchsorted(c, rng.random() * c[-1], side="right"), len(p) - 1))
 
 
+#: exploration protocols: "episodic" (a restart after the goal starts a new logged episode) and "single" (the
+#: thesis's "sequence of 200 observations": one logged sequence, the restart is not marked)
+PROTOCOLS: tuple[str, ...] = ("episodic", "single")
+
+
 def sample_exploration(world: World, steps: int = 200, seed: int = 0, restart: str = "nongoal",
-                       first_start: str = "uniform") -> ExplorationTrace:
+                       first_start: str = "uniform", protocol: str = "episodic") -> ExplorationTrace:
     """Uniformly random actions until ``steps`` steps are logged.
 
     The first episode starts in a uniformly random state (``first_start="uniform"``; ``"nongoal"`` excludes
-    the goal). Entering the goal ends an episode; that step is logged with the goal percept and no action
-    (act = -1). The next episode starts in a uniformly random non-goal state (``restart="nongoal"``) or
-    any state (``restart="uniform"``; a goal start is a one-step episode). Shapes: all arrays (steps,)
-    except lengths (E,).
+    the goal). Entering the goal puts the robot back in a uniformly random non-goal state
+    (``restart="nongoal"``) or any state (``restart="uniform"``). What the log says about it depends on
+    ``protocol``:
+
+    * ``"episodic"``: the goal step ends an episode and is logged with the goal percept and no action
+      (act = -1); the restart begins the next episode (a goal start is a one-step episode);
+    * ``"single"``: one sequence of ``steps`` observations. The goal step is logged with the goal percept and
+      the random action the robot takes there, as at any other step; the next step is the restart state, with
+      no episode boundary, so a learner sees a transition goal -> restart state under that action (the world's
+      goal is absorbing: without the restart the rest of the trace would be spent at the goal).
+
+    Shapes: all arrays (steps,) except lengths (E,).
     """
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     if restart not in ("nongoal", "uniform") or first_start not in ("nongoal", "uniform"):
         raise ValueError("restart/first_start must be 'nongoal' or 'uniform'")
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
     rng = np.random.default_rng(seed)
     m = world.model
     S, A = m.n_states, m.n_actions
@@ -211,6 +227,10 @@ def sample_exploration(world: World, steps: int = 200, seed: int = 0, restart: s
         states[t] = s
         obs[t] = int(m.obs_labels[_sample(rng, m.E[s])])
         ep_len += 1
+        if s == world.goal and protocol == "single":
+            act[t] = int(rng.integers(A))
+            s = start(restart)
+            continue
         if s == world.goal:
             act[t] = -1
             lengths.append(ep_len)

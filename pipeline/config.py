@@ -360,6 +360,37 @@ def instance_key(stage: str, code: str, params: Mapping[str, Any], inputs: Mappi
     }).encode()).hexdigest()
 
 
+
+def _resolve_ref(ref: str, n: str, slot: str, nwhere: str, inp: Any, nodes_spec: dict[str, Any],
+                 out_types: dict[str, dict[str, str]], stages: dict[str, StageDef]) -> tuple[str, str]:
+    """(node, output) named by ``ref`` ("node" or "node.output") for input ``slot`` of node ``n``."""
+    m, _, o = ref.partition(".")
+    if m not in nodes_spec or m == n:
+        raise ConfigError(f"{nwhere}.inputs.{slot}: '{ref}' names no other node of the experiment")
+    outs = out_types[m]
+    if not o:
+        matching = [oo for oo, t in outs.items() if _compatible(inp.type, t)]
+        if len(matching) != 1:
+            raise ConfigError(f"{nwhere}.inputs.{slot}: node '{m}' has {len(matching)} outputs of type "
+                              f"'{inp.type_name}'; name one as '{m}.OUTPUT'")
+        o = matching[0]
+    if o not in outs:
+        raise ConfigError(f"{nwhere}.inputs.{slot}: node '{m}' (stage '{stages[m].name}') has no output "
+                          f"'{o}' (outputs: {', '.join(outs)})")
+    if not _compatible(inp.type, outs[o]):
+        raise ConfigError(f"{nwhere}.inputs.{slot}: '{ref}' is '{outs[o]}', but the slot takes "
+                          f"'{inp.type_name}'")
+    return (m, o)
+
+
+def _node_refs(ref: Any) -> list[tuple[str, str]]:
+    """The (node, output) pairs a wired slot reads: none, one, or several (a list on a gathering input)."""
+    if isinstance(ref, tuple):
+        return [ref]
+    if isinstance(ref, list):
+        return ref
+    return []
+
 def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> Plan:
     """Expand an experiment into keyed instances (validating every param first)."""
     if experiment not in cfg.experiments:
@@ -391,7 +422,7 @@ def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> P
     out_types = {n: {o: out.type_name for o, out in sd.outputs.items()} for n, sd in stages.items()}
 
     # --- wiring (node level)
-    wiring: dict[str, dict[str, tuple[str, str] | ExternalFile | None]] = {}
+    wiring: dict[str, dict[str, tuple[str, str] | list[tuple[str, str]] | ExternalFile | None]] = {}
     for n, spec in nodes_spec.items():
         sd = stages[n]
         nwhere = f"{where0}.nodes.{n}"
@@ -400,7 +431,7 @@ def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> P
         if bad:
             raise ConfigError(f"{nwhere}.inputs: stage '{sd.name}' has no input '{sorted(bad)[0]}' "
                               f"(inputs: {', '.join(sd.inputs) or 'none'})")
-        w: dict[str, tuple[str, str] | ExternalFile | None] = {}
+        w: dict[str, tuple[str, str] | list[tuple[str, str]] | ExternalFile | None] = {}
         for slot, inp in sd.inputs.items():
             ref = given.get(slot)
             if ref is False:  # explicitly unwired
@@ -424,8 +455,14 @@ def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> P
                     raise ConfigError(f"{nwhere}.inputs.{slot}: several nodes produce '{inp.type_name}' ({names}); "
                                       f"choose one with inputs = {{{slot} = \"node.output\"}}")
                 continue
+            if isinstance(ref, list) and inp.many and ref and all(isinstance(r, str) and not r.startswith("file:")
+                                                                  for r in ref):
+                # a gathering input wired to several nodes: their instances, in the order listed
+                w[slot] = [_resolve_ref(r, n, slot, nwhere, inp, nodes_spec, out_types, stages) for r in ref]
+                continue
             if not isinstance(ref, str):
-                raise ConfigError(f"{nwhere}.inputs.{slot}: expected \"node.output\", \"file:path\" or false, "
+                lists = " or a list of \"node.output\"" if inp.many else ""
+                raise ConfigError(f"{nwhere}.inputs.{slot}: expected \"node.output\", \"file:path\"{lists} or false, "
                                   f"got {ref!r}")
             if ref.startswith("file:"):
                 if inp.type is not FILE:
@@ -435,23 +472,7 @@ def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> P
                 p = p if p.is_absolute() else cfg.root / p
                 w[slot] = ExternalFile(p, hash_external(p, f"{nwhere}.inputs.{slot}"))
                 continue
-            m, _, o = ref.partition(".")
-            if m not in nodes_spec or m == n:
-                raise ConfigError(f"{nwhere}.inputs.{slot}: '{ref}' names no other node of the experiment")
-            outs = out_types[m]
-            if not o:
-                matching = [oo for oo, t in outs.items() if _compatible(inp.type, t)]
-                if len(matching) != 1:
-                    raise ConfigError(f"{nwhere}.inputs.{slot}: node '{m}' has {len(matching)} outputs of type "
-                                      f"'{inp.type_name}'; name one as '{m}.OUTPUT'")
-                o = matching[0]
-            if o not in outs:
-                raise ConfigError(f"{nwhere}.inputs.{slot}: node '{m}' (stage '{stages[m].name}') has no output "
-                                  f"'{o}' (outputs: {', '.join(outs)})")
-            if not _compatible(inp.type, outs[o]):
-                raise ConfigError(f"{nwhere}.inputs.{slot}: '{ref}' is '{outs[o]}', but the slot takes "
-                                  f"'{inp.type_name}'")
-            w[slot] = (m, o)
+            w[slot] = _resolve_ref(ref, n, slot, nwhere, inp, nodes_spec, out_types, stages)
         wiring[n] = w
 
     # --- topological order of nodes
@@ -465,8 +486,8 @@ def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> P
             raise ConfigError(f"{where0}: the nodes form a cycle: {' -> '.join(path + [n])}")
         state[n] = 1
         for ref in wiring[n].values():
-            if isinstance(ref, tuple):
-                visit(ref[0], path + [n])
+            for m, _ in _node_refs(ref):
+                visit(m, path + [n])
         state[n] = 2
         order.append(n)
 
@@ -495,8 +516,8 @@ def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> P
         else:
             mine = set(used)
             for ref in wiring[n].values():
-                if isinstance(ref, tuple):
-                    mine |= set(node_axes[ref[0]])
+                for m, _ in _node_refs(ref):
+                    mine |= set(node_axes[m])
         node_axes[n] = [a for a in axis_order if a in mine]
         for slot, ref in wiring[n].items():
             if isinstance(ref, tuple) and not set(node_axes[ref[0]]) <= mine and not stages[n].inputs[slot].many:
@@ -530,10 +551,11 @@ def build_plan(cfg: Config, experiment: str, overrides: Sequence[str] = ()) -> P
                 elif isinstance(ref, ExternalFile):
                     inputs[slot] = Binding(external=ref, many=many)
                 else:
-                    m, o = ref
-                    shared = [a for a in node_axes[m] if a in coords]
-                    refs = tuple((inst, o) for c, inst in index[m]
-                                 if all(c[a] == coords[a] for a in shared))
+                    refs = ()
+                    for m, o in _node_refs(ref):
+                        shared = [a for a in node_axes[m] if a in coords]
+                        refs += tuple((inst, o) for c, inst in index[m]
+                                      if all(c[a] == coords[a] for a in shared))
                     inputs[slot] = Binding(refs=refs, many=many)
             inst = Instance(node=n, stage=sd, coords=coords, params=params, inputs=inputs, code_version=cv)
             inst.key = instance_key(sd.name, cv, params, inputs)

@@ -2,7 +2,8 @@
 
 * ``benchmark_true_model`` (source): the true POMDP of a world as a MODEL table.
 * ``true_model_baseline`` (evaluation): the four planners given the true model, ``trials`` times (the
-  trials differ only in the seed of Q-learning and of AP's random actions), as ROWS with learner "true".
+  trials differ only in the seed of Q-learning, of the random ties and of AP's random actions), as ROWS with
+  learner ``learner`` (default "true"; e.g. "true_lowest" for a run with ``ties = "lowest"``).
 * ``random_baseline`` (evaluation): uniformly random actions. ROWS with learner "random" (simulated: each
   trial = one run from every start state, averaged, as for a learner) and one row with learner
   "random_exact", trial -1 (the expectation, by solving the linear system of the random walk).
@@ -19,11 +20,9 @@ from statemerge.datasets.benchmark_worlds import WORLD_NAMES, make_world
 from statemerge.pipeline import Param, Table, stage
 from statemerge.schemas.benchmark import ROWS
 from statemerge.schemas.model import MODEL
-from statemerge.stages.evaluate_planners import PARAMS, score_models
-
-_WORLD = Param("world", str, default="easy4_na", choices=WORLD_NAMES, doc="benchmark world")
-_ROW_SCHEMA = {"world": pl.String, "learner": pl.String, "planner": pl.String, "trial": pl.Int32,
-               "reward": pl.Float64}
+from statemerge.stages._benchmark import ROW_SCHEMA as _ROW_SCHEMA
+from statemerge.stages._benchmark import WORLD as _WORLD
+from statemerge.stages._benchmark import planner_params, score_models
 
 
 @stage(name="benchmark_true_model", kind="source", params=[_WORLD], outputs={"model": Table(MODEL)},
@@ -36,17 +35,18 @@ def benchmark_true_model(*, world: str) -> dict:
 @stage(
     name="true_model_baseline",
     kind="evaluation",
-    params=[*(p for p in PARAMS if p.name != "trial"),
+    params=[Param("learner", str, default="true", doc="learner name written to the rows"), *planner_params(),
             Param("trials", int, default=10, ge=1, doc="trials (seeds seed..seed+trials-1)")],
     outputs={"rows": Table(ROWS)},
     example=lambda: ({}, {"world": "hard4_al", "trials": 2}),
 )
-def true_model_baseline(*, world: str, planners: list, q_method: str, depth_limit: int, seed: int,
-                        rollouts: int, trials: int) -> dict:
+def true_model_baseline(*, learner: str, world: str, planners: list, q_method: str, depth_limit: int, seed: int,
+                        rollouts: int, ties: str, trials: int) -> dict:
     """The four planners with the true POMDP (thesis Table 5.5), as rows of trials 0..trials-1."""
     m = make_world(world).model
-    parts = [score_models([("true", m)], world=world, trial=k, planners=planners, q_method=q_method,
-                          depth_limit=depth_limit, seed=seed + k, rollouts=rollouts) for k in range(trials)]
+    parts = [score_models([(learner, m)], world=world, trial=k, planners=planners, q_method=q_method,
+                          depth_limit=depth_limit, seed=seed + k, rollouts=rollouts, ties=ties)
+             for k in range(trials)]
     return {"rows": pl.concat(parts)}
 
 

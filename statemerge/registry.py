@@ -21,4 +21,5 @@ STAGES = [
     "statemerge.stages.smtc", "statemerge.stages.bfmm", "statemerge.stages.estimate", "statemerge.stages.oracle",
     "statemerge.stages.baum_welch", "statemerge.stages.sga",
     "statemerge.stages.quantize",
+    "statemerge.stages.uninformed", "statemerge.stages.percept_as_state", "statemerge.stages.ioalergia",
 ]

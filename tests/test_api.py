@@ -47,6 +47,8 @@ def test_every_learner_is_found_and_exported() -> None:
 
 @pytest.mark.parametrize("cls", LEARNERS, ids=lambda c: c.__name__)
 def test_check_learner(cls: type[Learner]) -> None:
+    for module in getattr(cls, "_requires", ()):  # a learner over an optional peer (e.g. AALpy)
+        pytest.importorskip(module)
     check_learner(cls)
 
 
