@@ -15,7 +15,7 @@ from statemerge.algorithms.evaluation import (
 from statemerge.algorithms.planners import PLANNERS
 from statemerge.algorithms.pomdp import POMDP
 from statemerge.datasets.benchmark_worlds import WORLD_NAMES, make_world
-from statemerge.datasets.thesis_tables import THESIS_TABLES, thesis_value
+from statemerge.datasets.thesis_tables import THESIS_TABLES
 
 # Computed by hand from the world definitions (not from the thesis): optimal rewards, averaged over starts
 OPTIMAL = {
@@ -24,24 +24,82 @@ OPTIMAL = {
     "hard4": (1 + 0.9 + 0.81 + 0.729) / 4,
     "gold6": (1 + 0.6561 + 0.9 + 0.9 + 0.729 + 0.81) / 6,
 }
+FULLY_OBSERVABLE = [w for w in WORLD_NAMES if w.endswith("_na")]
 
 
-@pytest.mark.parametrize("q_method", ["qlearning", "value_iteration"])
-def test_true_model_reproduces_table_5_5(q_method):
-    for name in WORLD_NAMES:
+def mdp_optimum(world: POMDP, goal: int, gamma: float = 0.9) -> np.ndarray:
+    """Exact optimal value of reaching ``goal`` (reward gamma ** steps) from each state: value iteration on the
+    state space, written independently of the planners (no Q, no beliefs), shape (S,)."""
+    V = np.zeros(world.n_states)
+    V[goal] = 1.0
+    for _ in range(10_000):
+        new = gamma * np.einsum("ast,t->as", world.T, V).max(axis=0)
+        new[goal] = 1.0
+        if np.max(np.abs(new - V)) < 1e-15:
+            break
+        V = new
+    return V
+
+
+def test_mdp_optimum_matches_hand_computed_values():
+    for name in ("easy4_na", "easy8_na", "hard4_na", "gold6_na"):
         w = make_world(name)
-        got = evaluate_model(w.model, w.goal, str(w.goal_percept), w.model, q_method=q_method, ties="lowest",
-                             rollouts=100, seed=11)
+        assert mdp_optimum(w.model, w.goal).mean() == pytest.approx(OPTIMAL[name.split("_")[0]], abs=1e-12)
+
+
+@pytest.mark.parametrize("name", FULLY_OBSERVABLE)
+def test_true_model_planners_reach_the_exact_optimum_in_fully_observable_worlds(name):
+    """With the true model of a fully observable world the belief is the true state, so MLS, Voting and QMDP
+    (exact Q) and AP (depth limit >= the world's size) must score exactly the MDP optimum, under either tie rule.
+    Thesis Q-learning (1000 sweeps) must reach it too in these deterministic worlds."""
+    w = make_world(name)
+    opt = mdp_optimum(w.model, w.goal).mean()
+    for ties in ("random", "lowest"):
+        got = evaluate_model(w.model, w.goal, str(w.goal_percept), w.model, q_method="value_iteration",
+                             depth_limit=w.n_states, ties=ties, seed=3)
         for p in PLANNERS:
-            thesis = thesis_value("5.5", name, p)
-            if (name, p) == ("easy4_al", "Voting"):
-                # exact tie in state 2 (a1 and a2 both 2 steps): lowest index gives 0.860; thesis 0.885
-                assert got[p] == pytest.approx(0.85975, abs=1e-9)
-                continue
-            assert abs(got[p] - thesis) <= 0.005, (name, p, got[p], thesis)
-        base = name.split("_")[0]
-        if base in OPTIMAL:
-            assert got["MLS"] == pytest.approx(OPTIMAL[base], abs=1e-12)
+            assert got[p] == pytest.approx(opt, abs=1e-12), (name, ties, p, got[p], opt)
+    got = evaluate_model(w.model, w.goal, str(w.goal_percept), w.model, planners=("MLS", "QMDP"), seed=3)
+    assert got["MLS"] == pytest.approx(opt, abs=1e-12) and got["QMDP"] == pytest.approx(opt, abs=1e-12)
+
+
+def test_depth_limit_effect_on_a_constructed_chain():
+    """Hard 8 NA: from state 1 the only plan has 7 actions. With depth_limit 6 AP has no plan there and acts at
+    random (a1 advances, a2 stays), so V1 = 0.9 (V2 + V1) / 2 with V2 = 0.9**6 from the plan: V1 = 0.45 V2 / 0.55.
+    With depth_limit 7 it plans: V1 = 0.9**7."""
+    w = make_world("hard8_na")
+    v2 = 0.9 ** 6
+    exact_v1 = 0.45 * v2 / 0.55
+    from statemerge.algorithms.evaluation import evaluate_planner
+    from statemerge.algorithms.planners import solve
+
+    g = w.goal_percept - 1
+    per7 = evaluate_planner(w.model, w.goal, w.model, solve("AP", w.model, g, depth_limit=7), seed=0)
+    np.testing.assert_allclose(per7, mdp_optimum(w.model, w.goal), atol=1e-12)
+    per6 = evaluate_planner(w.model, w.goal, w.model, solve("AP", w.model, g, depth_limit=6), seed=0,
+                            rollouts=4000)
+    np.testing.assert_allclose(per6[1:], mdp_optimum(w.model, w.goal)[1:], atol=1e-12)  # within reach: optimal
+    # 4000 runs from state 1: the sd of one run's reward is < 0.2, so 4 SE < 0.013
+    assert abs(per6[0] - exact_v1) < 0.013 and exact_v1 < 0.9 ** 7 - 0.04
+
+
+def test_uninformed_model_scores_random_under_random_ties():
+    """A uniform model (T, E, pi) that knows the goal percept acts at random under random ties: each planner's
+    score is the random walk's exact value within sampling noise; under lowest ties it always takes a1."""
+    from statemerge.algorithms.baselines import Uninformed
+    from statemerge.algorithms.trace import Trace
+
+    w = make_world("hard4_na")
+    tr = Trace(np.arange(4), [0] * 3 + [-1], [4], n_obs=4, obs_labels=w.model.obs_labels,
+               action_labels=w.model.action_labels)
+    m = Uninformed(n_states=4).fit(tr).model_
+    exact = random_baseline_exact(w.model, w.goal)
+    got = evaluate_model(w.model, w.goal, "4", m, seed=1, rollouts=150)
+    for p in PLANNERS:
+        assert abs(got[p] - exact) < 0.04, (p, got[p], exact)   # 3 x 150 random runs: 4 SE < 0.04
+    assert max(got.values()) < mdp_optimum(w.model, w.goal).mean() - 0.15
+    low = evaluate_model(w.model, w.goal, "4", m, planners=("MLS",), ties="lowest")
+    assert low["MLS"] == pytest.approx(mdp_optimum(w.model, w.goal).mean())   # a1 is optimal in Hard: luck
 
 
 def test_harder4_al_exact_values():
@@ -83,7 +141,9 @@ def test_learned_model_with_other_labels_and_state_order():
     assert np.array_equal(inv[perm], np.arange(w.n_states))
     got = evaluate_model(w.model, w.goal, str(w.goal_percept), m, planners=("QMDP",), ties="lowest",
                          q_method="value_iteration")
-    assert got["QMDP"] == pytest.approx(thesis_value("5.5", "harder8_al", "QMDP"), abs=0.005)
+    ref = evaluate_model(w.model, w.goal, str(w.goal_percept), w.model, planners=("QMDP",), ties="lowest",
+                         q_method="value_iteration")
+    assert got["QMDP"] == pytest.approx(ref["QMDP"], abs=1e-12)
     # a model that knows none of the percepts has no goal: Q = 0, so a1 (lowest) always; in Harder 8 that
     # only reaches the goal from state 7 (and the goal start earns 1)
     m2 = POMDP(T=T, E=E, pi=m.pi, action_labels=m.action_labels, obs_labels=[f"x{i}" for i in range(8)])

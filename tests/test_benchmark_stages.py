@@ -20,11 +20,11 @@ obs = { topic = "/percept", field = "symbol" }
 episode = { topic = "/episode", field = "episode" }
 
 [experiments.small]
-axes = { world = [{ name = "harder4_al", k = 4 }, { name = "gold6_na", k = 6 }], trial = { range = [0, 2] } }
+axes = { world = [{ name = "harder4_al", k = 4 }, { name = "gold6_na", k = 6 }], trial = { range = [0, 2] }, protocol = ["episodic", "single"] }
 
 [experiments.small.nodes.explore]
 stage = "benchmark_world"
-params = { world = "${world.name}", seed = "${trial}", steps = 60 }
+params = { world = "${world.name}", seed = "${trial}", steps = 60, protocol = "${protocol}" }
 
 [experiments.small.nodes.ingest]
 stage = "ingest"
@@ -35,9 +35,19 @@ params = { mapping = "@sources.benchmark" }
 stage = "benchmark_true_model"
 params = { world = "${world.name}" }
 
+[experiments.small.nodes.uninformed]
+stage = "uninformed"
+inputs = { trace = "ingest.trace" }
+params = { k = "${world.k}" }
+
+[experiments.small.nodes.eval_uninformed]
+stage = "evaluate_planners"
+inputs = { model = "uninformed.model" }
+params = { world = "${world.name}", trial = "${trial}", seed = "${trial}", learner = "uninformed" }
+
 [experiments.small.nodes.evaluate]
 stage = "evaluate_planners"
-over = ["world", "trial"]
+over = ["world", "trial", "protocol"]
 inputs = { model = "model.model" }
 params.world = "${world.name}"
 params.trial = "${trial}"
@@ -49,6 +59,10 @@ params.q_method = "value_iteration"
 stage = "true_model_baseline"
 params = { world = "${world.name}", trials = 2 }
 
+[experiments.small.nodes.true_lowest]
+stage = "true_model_baseline"
+params = { world = "${world.name}", trials = 2, ties = "lowest", learner = "true_lowest" }
+
 [experiments.small.nodes.random]
 stage = "random_baseline"
 params = { world = "${world.name}", trials = 5 }
@@ -56,14 +70,8 @@ params = { world = "${world.name}", trials = 5 }
 [experiments.small.nodes.tables]
 stage = "benchmark_tables"
 over = []
-inputs.true = "true.rows"
-inputs.random = "random.rows"
-inputs.smtc = "evaluate.rows"
-inputs.other = "true.rows"
-inputs.oracle = "random.rows"
-inputs.bfmm = "random.rows"
-inputs.baum_welch = "random.rows"
-inputs.sga = "random.rows"
+inputs.rows = ["true.rows", "true_lowest.rows", "random.rows", "evaluate.rows", "eval_uninformed.rows", "true.rows"]
+inputs.exploration = "explore.exploration"
 """
 
 
@@ -88,19 +96,27 @@ def test_pipeline_run_and_cached_rerun(project):
     assert res2.exit_code == 0 and " 0 ran" in res2.output
     store = project / "store"
     md = next(store.rglob("tables.md")).read_text()
-    assert "## true — Table 5.5" in md and "| Harder 4 AL |" in md and "| Gold 6 NA |" in md
+    assert "### true — Table 5.5" in md and "| Harder 4 AL |" in md and "| Gold 6 NA |" in md
+    assert "## Departures from the thesis" in md and "depth limit" in md.lower()
+    assert "| Harder 4 AL | episodic |" in md and "| Harder 4 AL | single |" in md   # the protocol table
+    assert "holds the exact random value inside" in md
+    assert "## Protocol single" in next(store.rglob("protocols.md")).read_text()
     assert next(store.rglob("figure.png")).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     summary = pl.read_parquet(next(store.rglob("summary.parquet")))
     cell = summary.filter((pl.col("world") == "harder4_al") & (pl.col("learner") == "given")
-                          & (pl.col("planner") == "QMDP"))
+                          & (pl.col("planner") == "QMDP") & (pl.col("protocol") == "single"))
     assert cell["mean"][0] == pytest.approx((0.6561 + 0.81 + 0.9 + 1) / 4)
     assert cell["thesis"][0] is None                     # a learner name with no thesis table
     true = summary.filter((pl.col("world") == "harder4_al") & (pl.col("learner") == "true")
                           & (pl.col("planner") == "QMDP"))
-    assert true["thesis"][0] == pytest.approx(0.842) and true["better"][0]
+    assert true.height == 2 and true["thesis"][0] == pytest.approx(0.842) and true["better"][0]
+    un = summary.filter((pl.col("learner") == "uninformed") & (pl.col("planner") == "MLS"))
+    assert un.height == 4 and un["bold"].to_list() == [False] * 4   # the comparator is never bold
     rows = pl.read_parquet(next(p for p in store.rglob("rows.parquet") if "benchmark_tables" in str(p)))
-    # duplicates across slots (true.rows wired twice) are kept once
+    # duplicates (true.rows wired twice) are kept once; rows learned from a trace carry their protocol
     assert rows.filter(pl.col("learner") == "true").height == 2 * 2 * 4
+    assert rows.filter(pl.col("learner") == "true")["protocol"].null_count() == 2 * 2 * 4
+    assert set(rows.filter(pl.col("learner") == "uninformed")["protocol"]) == {"episodic", "single"}
 
 
 def test_source_ingest_roundtrip(project):
@@ -117,6 +133,24 @@ def test_source_ingest_roundtrip(project):
             assert np.array_equal(np.bincount(df["episode"].to_numpy()), tr.lengths)
             found = True
     assert found
+
+
+def test_a_list_of_nodes_only_on_a_gathering_input(tmp_path):
+    """A list of "node.output" wires several nodes into one input only where the input gathers (many=True)."""
+    from statemerge.pipeline.config import build_plan, load_config
+    from statemerge.pipeline.errors import ConfigError
+    from statemerge.pipeline.execute import load_registry
+
+    load_registry(["statemerge.registry"])
+    (tmp_path / "pipeline.toml").write_text(textwrap.dedent(EXPERIMENT))
+    plan = build_plan(load_config(tmp_path / "pipeline.toml"), "small")
+    tables = plan.nodes["tables"][0]
+    nodes = {inst.node for inst, _ in tables.inputs["rows"].refs}
+    assert nodes == {"true", "true_lowest", "random", "evaluate", "eval_uninformed"}
+    bad = EXPERIMENT.replace('inputs = { log = "explore.log" }', 'inputs = { log = ["explore.log"] }')
+    (tmp_path / "pipeline.toml").write_text(textwrap.dedent(bad))
+    with pytest.raises(ConfigError, match=r"nodes.ingest.inputs.log: expected"):
+        build_plan(load_config(tmp_path / "pipeline.toml"), "small")
 
 
 @pytest.mark.parametrize("name", ["benchmark_world", "evaluate_planners", "benchmark_true_model",

@@ -100,3 +100,19 @@ def test_env_closed_loop():
     assert env.step("a2") == (1, False)
     with pytest.raises(ValueError):
         make_world("easy5_na")
+
+
+def test_single_sequence_protocol():
+    """The thesis's one sequence: no episode boundary; the goal step carries an action and is followed by a
+    restart state (non-goal); every other transition follows the world."""
+    w = make_world("easy4_na")
+    tr = sample_exploration(w, steps=200, seed=3, protocol="single")
+    assert tr.lengths.tolist() == [200] and np.all(tr.act >= 0)
+    goal_steps = np.flatnonzero(tr.states == w.goal)
+    assert len(goal_steps) > 5
+    assert all(tr.states[t + 1] != w.goal for t in goal_steps if t + 1 < 200)
+    for t in range(199):
+        if tr.states[t] != w.goal:
+            assert w.model.T[tr.act[t], tr.states[t], tr.states[t + 1]] == 1.0
+    with pytest.raises(ValueError, match="protocol"):
+        sample_exploration(w, 10, protocol="forever")
