@@ -6,6 +6,7 @@ clockwise), as in Fig. 6.4. A change N -> NW is counter-clockwise and counts +1 
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numba
@@ -161,7 +162,9 @@ def period_search(obs: np.ndarray, n_dirs: int = 8, l_min: int | None = None, l_
 
     ``obs`` (N,) compass symbols of one trace. Bounds and n may be forced (e.g. for tests).
     ``partial`` also compares the incomplete last repetition (see :func:`mismatch`).
-    Ties go to the smallest l (numpy argmin).
+    Ties go to the smallest l (numpy argmin). When the minimum lies on an edge of the searched range (and the
+    range has more than one lag) a ``UserWarning`` says so: on a trace that does not repeat, argmin D(l) sits on
+    an edge and is no period (the pipeline records the warning in the artifact's manifest).
     """
     o = np.asarray(obs, dtype=np.int64)
     C = direction_change_count(o, n_dirs)
@@ -177,4 +180,10 @@ def period_search(obs: np.ndarray, n_dirs: int = 8, l_min: int | None = None, l_
         raise ValueError(f"empty period range [{lo}, {hi}]")
     lags = np.arange(lo, hi + 1)
     D = mismatch(o, lags, n, n_dirs, partial=partial)
-    return PeriodResult(int(lags[int(np.argmin(D))]), lags, D, C, n, lo, hi)
+    best = int(np.argmin(D))
+    if len(lags) > 1 and best in (0, len(lags) - 1):
+        warnings.warn(f"period search: the minimum of D(l) is at the {'lower' if best == 0 else 'upper'} edge of "
+                      f"the searched range [{lo}, {hi}] (L = {int(lags[best])}, D = {float(D[best]):.3g}, median "
+                      f"D = {float(np.median(D)):.3g}); the trace may not be periodic, and L may be no period",
+                      UserWarning, stacklevel=2)
+    return PeriodResult(int(lags[best]), lags, D, C, n, lo, hi)

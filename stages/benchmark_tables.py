@@ -35,7 +35,7 @@ _KEY = ["protocol", "world", "learner", "planner", "trial"]
 _ROW_SCHEMA = {"world": pl.String, "learner": pl.String, "planner": pl.String, "trial": pl.Int32,
                "reward": pl.Float64, "protocol": pl.String}
 #: baselines first, then the thesis's learners in table order, then any other learner alphabetically
-_BASELINE_ORDER = ("true", "true_lowest", "oracle", "uninformed", "percept_as_state", "ioalergia")
+_BASELINE_ORDER = ("true", "true_lowest", "oracle", "uninformed", "uninformed_vi", "percept_as_state", "ioalergia")
 
 
 def thesis_table_of(learner: str) -> str | None:
@@ -171,10 +171,11 @@ def _zs(cells: _Cells, lrn: str, key: str) -> str:
 
 def bold_counts(cells: _Cells, random_learner: str) -> tuple[int, int, int]:
     """(cells, bold under the thesis's rule = beats random, bold under ours = beats random and uninformed),
-    over the four planners of every learner but the baselines that define the rules."""
+    over the four planners of every learner but the baselines that define the rules (random, uninformed*)."""
     n = old = new = 0
     for (_, lrn, p), c in cells.c.items():
-        if p not in PLANNER_COLS or lrn.startswith(random_learner) or c["better"] is None:
+        if p not in PLANNER_COLS or lrn.startswith(random_learner) or lrn.startswith("uninformed") \
+                or c["better"] is None:
             continue
         n += 1
         old += bool(c["better"])
@@ -184,6 +185,14 @@ def bold_counts(cells: _Cells, random_learner: str) -> tuple[int, int, int]:
 
 def uninformed_check(cells: _Cells, random_learner: str, uninformed: str) -> list[str]:
     """The uninformed model's cells against random actions: the CI of each cell and whether it holds random."""
+    out: list[str] = []
+    for lrn, how in ((uninformed, "Q by the thesis's Q-learning, as every learner: the row bold cells must beat"),
+                     (uninformed + "_vi", "exact Q by value iteration: its planners' ties are exact")):
+        out += _uninformed_rows(cells, random_learner, lrn, how)
+    return out
+
+
+def _uninformed_rows(cells: _Cells, random_learner: str, uninformed: str, how: str) -> list[str]:
     if not any(k[1] == uninformed for k in cells.c):
         return []
     lines = ["| World | random (exact) | " + " | ".join(f"{p} mean [95% CI]" for p in (*PLANNER_COLS, "Avg"))
@@ -203,8 +212,9 @@ def uninformed_check(cells: _Cells, random_learner: str, uninformed: str) -> lis
             row.append(f"{_fmt(c['mean'])} [{_fmt(c['ci_low'])}, {_fmt(c['ci_high'])}]" + ("" if hit else " ✗"))
         inside_all += ok
         lines.append("| " + " | ".join(row) + f" | {'yes' if ok else 'no'} |")
-    return [f"The uninformed model (uniform T, E, pi; the same goal percept) holds the exact random value inside "
-            f"the 95% CI of every planner cell in {inside_all} of {len(cells.worlds)} worlds.", "", *lines, ""]
+    return [f"**{uninformed}** ({how}): the uninformed model (uniform T, E, pi; the same goal percept) holds the "
+            f"exact random value inside the 95% CI of every planner cell in {inside_all} of {len(cells.worlds)} "
+            "worlds.", "", *lines, ""]
 
 
 def table_5_5(cells: _Cells) -> list[str]:
@@ -233,7 +243,8 @@ def peer_summary(cells: _Cells, peers: list[str], random_learner: str) -> list[s
     present = [p for p in peers if any(k[1] == p for k in cells.c)]
     if not present:
         return []
-    skip = {random_learner, random_learner + "_exact", "true", "true_lowest", "oracle", "uninformed", *present}
+    skip = {random_learner, random_learner + "_exact", "true", "true_lowest", "oracle", "uninformed", "uninformed_vi",
+            *present}
     lines = ["Learners whose planner-averaged reward (Avg) beats the baseline significantly (z > 1.96 against its "
              "Avg cell, thesis 5.4 formula); in parentheses the number of the four planners in which it does.", "",
              "| World | " + " | ".join(f"beat {p}" for p in present) + " |", "|---" * (len(present) + 1) + "|"]
@@ -276,7 +287,7 @@ def protocol_table(per_protocol: dict[str | None, _Cells], exploration: pl.DataF
     protos = [p for p in per_protocol if p is not None]
     if not protos:
         return []
-    skip = {"true", "true_lowest", oracle, random_learner, random_learner + "_exact"}
+    skip = {"true", "true_lowest", oracle, random_learner, random_learner + "_exact", "uninformed", "uninformed_vi"}
     lines = ["| World | protocol | goal visits / trace (mean) | traces with >= 1 | oracle Avg | best learner (Avg) "
              "| its Avg | bold |", "|---|---|---|---|---|---|---|---|"]
     for w in WORLD_NAMES:

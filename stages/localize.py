@@ -19,56 +19,19 @@ reported state is state 0, so ``t_first`` is 0 whenever the section happens to s
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import polars as pl
-import pyarrow as pa
 
 from statemerge.algorithms.localization import arc_distance, state_arc_map
 from statemerge.algorithms.localization import localize as track
 from statemerge.algorithms.pomdp import from_table
-from statemerge.pipeline import Figure, Input, InputError, Param, Table, TableSchema, stage
+from statemerge.pipeline import Figure, Input, InputError, Param, Table, stage
 from statemerge.schemas.model import MODEL, STATE_LABELS
+from statemerge.schemas.perimeter import LOCALIZATION_METRICS, LOCALIZATION_STEPS
 from statemerge.schemas.trace import TRACE, TRUTH
-
-LOCALIZATION_METRICS = TableSchema(
-    name="localization_metrics",
-    fields=(
-        pa.field("case", pa.string(), False),
-        pa.field("section", pa.int32(), False),
-        pa.field("n_steps", pa.int32(), False),
-        pa.field("period", pa.int32(), False),
-        pa.field("true_period", pa.float64(), False),
-        pa.field("period_err_pct", pa.float64(), False),
-        pa.field("step_cm", pa.float64(), False),
-        pa.field("resets", pa.int32(), False),
-        pa.field("t_localize", pa.int32(), True),
-        pa.field("t_first", pa.int32(), True),
-        pa.field("median_err_cm", pa.float64(), True),
-        pa.field("mean_err_cm", pa.float64(), True),
-        pa.field("median_err_steps", pa.float64(), True),
-        pa.field("median_first_cm", pa.float64(), True),
-        pa.field("median_first_steps", pa.float64(), True),
-        pa.field("frac_under_tol", pa.float64(), False),
-    ),
-    doc="Localization metrics per test section: errors from t_localize on (median_err_*) and from the "
-        "first fix t_first on (median_first_*); null if it never localized / never got under the tolerance.",
-)
-
-LOCALIZATION_STEPS = TableSchema(
-    name="localization_steps",
-    fields=(
-        pa.field("case", pa.string(), False),
-        pa.field("section", pa.int32(), False),
-        pa.field("step", pa.int32(), False),
-        pa.field("state", pa.int32(), False),
-        pa.field("true_state", pa.int32(), False),
-        pa.field("est_arc_m", pa.float64(), False),
-        pa.field("true_arc_m", pa.float64(), False),
-        pa.field("err_cm", pa.float64(), False),
-        pa.field("reset", pa.bool_(), False),
-    ),
-    doc="Per-step most likely state, the state nearest to the true position, and the error.",
-)
+from statemerge.stages._perimeter import example_localize_inputs
 
 
 def _truth_arrays(truth: pl.DataFrame, where: str) -> tuple[np.ndarray, np.ndarray, float]:
@@ -79,23 +42,8 @@ def _truth_arrays(truth: pl.DataFrame, where: str) -> tuple[np.ndarray, np.ndarr
     return t["arc_m"].to_numpy(), t["unwrapped_arc_m"].to_numpy(), float(t["perimeter_m"][0])
 
 
-def _example():
-    from statemerge.algorithms.pomdp import to_table
-    from statemerge.algorithms.ring_hmm import learn_ring_hmm
-    from statemerge.stages.period_search import _example as trace_example
-
-    tr = trace_example()[0]["trace"]
-    n = tr.height
-    o = tr["obs"].to_numpy()
-    model, info = learn_ring_hmm(o[:144], 48, emission="vonmises")
-    arc = (np.arange(n) % 48) * 0.1
-    truth = pl.DataFrame({"episode": np.zeros(n, np.int32), "step": np.arange(n, dtype=np.int32),
-                          "t_ns": tr["t_ns"].to_numpy(), "state": pl.Series([None] * n, dtype=pl.Int32),
-                          "arc_m": arc, "unwrapped_arc_m": np.arange(n) * 0.1, "perimeter_m": np.full(n, 4.8)})
-    labels = pl.DataFrame({"episode": np.zeros(144, np.int32), "step": np.arange(144, dtype=np.int32),
-                           "state": info["labels"].astype(np.int32)})
-    return ({"model": to_table(model), "labels": labels, "train_truth": truth, "test_trace": tr,
-             "test_truth": truth}, {"test_start": 144, "sections": [0, 20]})
+def _example() -> tuple[dict[str, Any], dict[str, Any]]:
+    return example_localize_inputs(), {"test_start": 144, "sections": [0, 20]}
 
 
 @stage(

@@ -1,9 +1,11 @@
-"""Report stage: the perimeter-localization sweep side by side (worlds x speeds x emission variants).
+"""Report stage: the perimeter-localization sweep as distributions over noise seeds.
 
-Gathers the ``localize`` metrics of the test cases (a: continuation of the training run; b: an
-independent run from the same start, sections 0/100/300/800; c: a run from another start) over
-every sweep instance, and writes one markdown table, one summary table and a figure with the most
-likely vs the true state of case a and case b (section 0) for every setting and both emissions.
+Gathers the ``localize`` metrics of the test cases (a: continuation of the training run; b: an independent
+run from the same start, sections 0/100/300/800; c: a run from another start) over every sweep instance
+(setting x emission x noise seed). Writes ``table.md`` with the median and interquartile range over seeds of
+every figure per (setting, emission, case, section), the ``summary`` (every row with its coordinates as
+columns: setting, emission, seed, case, section) and a figure of the most likely vs the true state of case a
+and case b (section 0) for the first seed of every setting and both emissions.
 """
 
 from __future__ import annotations
@@ -12,106 +14,107 @@ from typing import Any
 
 import numpy as np
 import polars as pl
+import pyarrow as pa
 
 from statemerge.pipeline import Figure, Input, Item, Table, Text, stage
-from statemerge.stages.localize import LOCALIZATION_METRICS, LOCALIZATION_STEPS
+from statemerge.schemas.perimeter import LOCALIZATION_METRICS, LOCALIZATION_STEPS, PERIMETER_SUMMARY
 
-
-def _label(coords: dict[str, Any]) -> dict[str, str]:
-    """Flatten sweep coordinates: a table-valued axis is shown by its ``name`` field."""
-    out = {}
-    for k, v in sorted(coords.items()):
-        out[k] = str(v.get("name", v)) if isinstance(v, dict) else str(v)
-    return out
-
-
-def _rows(items: list[Item]) -> pl.DataFrame:
-    frames = []
-    for it in items:
-        lab = _label(it.coords)
-        df = it.value
-        frames.append(df.with_columns([pl.lit(v).alias(k) for k, v in lab.items()]))
-    return pl.concat(frames, how="diagonal") if frames else pl.DataFrame()
-
-
-def _fmt(v: Any, nd: int = 1) -> str:
-    if v is None or (isinstance(v, float) and np.isnan(v)):
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.{nd}f}"
-    return str(v)
-
-
-def _example():
-    from statemerge.stages.localize import _example as loc_example
-    from statemerge.stages.localize import localize
-
-    ins, params = loc_example()
-    out = localize.func(**ins, case="a", tol_cm=30.0, **params)
-    def items(key: str) -> list[Item]:
-        return [Item({"emission": em, "setting": {"name": "toy"}}, out[key]) for em in ("discrete", "vonmises")]
-
-    return ({"metrics_a": items("metrics"), "metrics_b": items("metrics"), "metrics_c": items("metrics"),
-             "steps_a": items("steps"), "steps_b": items("steps")}, {})
-
-
-@stage(
-    name="perimeter_report",
-    kind="report",
-    inputs={"metrics_a": Input(LOCALIZATION_METRICS, many=True), "metrics_b": Input(LOCALIZATION_METRICS, many=True),
-            "metrics_c": Input(LOCALIZATION_METRICS, many=True), "steps_a": Input(LOCALIZATION_STEPS, many=True),
-            "steps_b": Input(LOCALIZATION_STEPS, many=True)},
-    outputs={"table": Text(suffix=".md"), "summary": Table(LOCALIZATION_METRICS), "plot": Figure()},
-    example=_example,
+#: the figures summarised per group: (column, header, decimals)
+FIGURES: tuple[tuple[str, str, int], ...] = (
+    ("period", "L", 0), ("period_err_pct", "period err %", 2), ("resets", "resets", 0),
+    ("t_localize", "t_loc", 0), ("t_first", "t_first", 0), ("median_err_cm", "median cm", 1),
+    ("mean_err_cm", "mean cm", 1), ("median_err_steps", "median steps after t_loc", 2),
+    ("median_first_steps", "median steps from t_first", 2), ("frac_under_tol", "frac under tol", 2),
 )
-def perimeter_report(metrics_a: list[Item], metrics_b: list[Item], metrics_c: list[Item], steps_a: list[Item],
-                     steps_b: list[Item]) -> dict:
-    """Side-by-side localization results: period error, resets, time to localize, median error."""
-    m = pl.concat([_rows(metrics_a), _rows(metrics_b), _rows(metrics_c)], how="diagonal")
-    keys = [c for c in m.columns if c not in LOCALIZATION_METRICS.arrow.names]
+
+
+def _coord(value: Any) -> str:
+    """A sweep coordinate as text: a table-valued axis is shown by its ``name`` field."""
+    return str(value.get("name", value)) if isinstance(value, dict) else str(value)
+
+
+def _seed(value: Any) -> int:
+    """The noise seed of an item: the ``n`` field of a table-valued ``seed`` axis, or the value itself."""
+    if isinstance(value, dict):
+        return int(value.get("n", 0))
+    return int(value) if value is not None else 0
+
+
+def gather(items: list[Item]) -> pl.DataFrame:
+    """PERIMETER_SUMMARY rows: every metrics row with the item's setting, emission and seed."""
+    frames = [it.value.with_columns(pl.lit(_coord(it.coords.get("setting", ""))).alias("setting"),
+                                    pl.lit(_coord(it.coords.get("emission", ""))).alias("emission"),
+                                    pl.lit(_seed(it.coords.get("seed")), dtype=pl.Int32).alias("seed"))
+              for it in items]
+    if not frames:
+        return pl.DataFrame(schema=PERIMETER_SUMMARY.arrow)
+    m = pl.concat(frames, how="diagonal").select(PERIMETER_SUMMARY.arrow.names)
+    return m.sort(["setting", "emission", "case", "section", "seed"])
+
+
+def _quartiles(values: list[Any]) -> tuple[float, float, float, int] | None:
+    """(median, q1, q3, n) of the non-null values, or None."""
+    x = np.asarray([v for v in values if v is not None], dtype=float)
+    if x.size == 0:
+        return None
+    q1, med, q3 = np.percentile(x, [25, 50, 75])
+    return float(med), float(q1), float(q3), int(x.size)
+
+
+def _cell(values: list[Any], nd: int) -> str:
+    q = _quartiles(values)
+    if q is None:
+        return "-"
+    med, q1, q3, n = q
+    missing = len(values) - n
+    txt = f"{med:.{nd}f} [{q1:.{nd}f}, {q3:.{nd}f}]"
+    return txt + (f" ({missing} none)" if missing else "")
+
+
+def markdown(summary: pl.DataFrame) -> str:
+    """table.md: per (setting, emission, case, section) the median [IQR] over seeds of every figure."""
+    n_seeds = summary["seed"].n_unique() if summary.height else 0
     lines = [
         "# Perimeter localization (thesis Chapter 6), all figures regenerated by `pipeline run perimeter`",
         "",
-        "Period: L found by Algorithm 3 vs the true mean loop period of the training steps (from truth).",
-        "Errors are along the perimeter (the truth's traced contour), tolerance in the localize params;",
-        "t_loc = first step after which the error stays under the tolerance; t_first = first step under it.",
-        "Two readings of 'the median error after localization', both in control steps (1 step = the mean",
-        "travel along the contour per control step of the training run): 'after t_loc' = over the steps",
-        "from t_loc on (the issue's definition; one late excursion restarts that clock, so it can cover",
-        "only the last few steps); 'from t_first' = over every step from the first fix on (later",
-        "excursions count as errors). '<= 2' marks the target: at most the travel of 2 control steps.",
-        "Each row is one simulated run. The error is strongly autocorrelated (the belief keeps a constant",
-        "offset along a wall until the next compass change), so a 500-step case holds only a handful of",
-        "independent stretches and a row's median moves by about +-1 step from one noise seed to another.",
-        "Thesis values for comparison (not computed here): time to localize 50-200 steps, 6 resets",
+        f"Each cell: the median [interquartile range] over the {n_seeds} noise seeds of the setting (each seed "
+        "re-simulates the training and test runs); '(k none)': k seeds where the figure does not exist (never "
+        "localized). Period: L found by Algorithm 3 vs the true mean loop period of the training steps (from "
+        "truth). Errors are along the perimeter (the truth's traced contour); t_loc = first step after which "
+        "the error stays under the tolerance; t_first = first step under it. Two readings of 'the median error "
+        "after localization', in control steps (1 step = the mean travel along the contour per control step): "
+        "'after t_loc' = over the steps from t_loc on; 'from t_first' = over every step from the first fix on. "
+        "'<= 2 steps': the fraction of seeds whose median is at most the travel of 2 control steps (the "
+        "target). Thesis values for comparison (not computed here): time to localize 50-200 steps, 6 resets "
         "with discrete emissions (6.6), 0 with von Mises (6.8).",
         "",
-        "| " + " | ".join(keys) + " | case | section | steps | L | true L | err % | resets | t_loc | t_first | "
-        "median cm | mean cm | median steps after t_loc | <= 2 | median steps from t_first | <= 2 |",
-        "|" + "---|" * (len(keys) + 15),
+        "| setting | emission | case | section | seeds | " + " | ".join(h for _, h, _ in FIGURES)
+        + " | <= 2 steps after t_loc | <= 2 steps from t_first |",
+        "|" + "---|" * (5 + len(FIGURES) + 2),
     ]
-    m = m.sort(keys + ["case", "section"])
-    for r in m.iter_rows(named=True):
-        ok = r["median_err_steps"] is not None and r["median_err_steps"] <= 2.0
-        ok_first = r["median_first_steps"] is not None and r["median_first_steps"] <= 2.0
-        lines.append("| " + " | ".join(str(r[k]) for k in keys) + f" | {r['case']} | {r['section']} | "
-                     f"{r['n_steps']} | {r['period']} | {_fmt(r['true_period'])} | {_fmt(r['period_err_pct'], 2)} | "
-                     f"{r['resets']} | {_fmt(r['t_localize'])} | {_fmt(r['t_first'])} | {_fmt(r['median_err_cm'])} | "
-                     f"{_fmt(r['mean_err_cm'])} | {_fmt(r['median_err_steps'], 2)} | {'yes' if ok else 'no'} | "
-                     f"{_fmt(r['median_first_steps'], 2)} | {'yes' if ok_first else 'no'} |")
-    table = "\n".join(lines) + "\n"
-    summary = m.select(LOCALIZATION_METRICS.arrow.names)
+    groups = summary.group_by(["setting", "emission", "case", "section"], maintain_order=True).agg(pl.all())
+    for r in groups.sort(["setting", "emission", "case", "section"]).iter_rows(named=True):
+        cells = [_cell(r[col], nd) for col, _, nd in FIGURES]
+        ok = [float(np.mean([v is not None and v <= 2.0 for v in r[c]])) for c in
+              ("median_err_steps", "median_first_steps")]
+        lines.append(f"| {r['setting']} | {r['emission']} | {r['case']} | {r['section']} | {len(r['seed'])} | "
+                     + " | ".join(cells) + f" | {ok[0]:.2f} | {ok[1]:.2f} |")
+    return "\n".join(lines) + "\n"
 
+
+def state_figure(steps_a: list[Item], steps_b: list[Item]) -> Any:
+    """Most likely vs true state, case a and case b (section 0), first seed of every setting, both emissions."""
     from matplotlib.figure import Figure as MplFigure
 
-    groups: dict[str, dict[str, Any]] = {}
+    groups: dict[str, dict[str, pl.DataFrame]] = {}
     for case, items in (("a", steps_a), ("b", steps_b)):
+        seeds = sorted({_seed(it.coords.get("seed")) for it in items})
         for it in items:
-            lab = _label(it.coords)
-            em = lab.pop("emission", "")
-            row = " ".join(lab.values()) + f" case {case}"
-            d = it.value.filter(pl.col("section") == it.value["section"].min())
-            groups.setdefault(row, {})[em] = d
+            if _seed(it.coords.get("seed")) != (seeds[0] if seeds else 0):
+                continue
+            em = _coord(it.coords.get("emission", ""))
+            row = f"{_coord(it.coords.get('setting', ''))} case {case}"
+            groups.setdefault(row, {})[em] = it.value.filter(pl.col("section") == it.value["section"].min())
     rows = sorted(groups)
     cols = sorted({e for g in groups.values() for e in g})
     fig = MplFigure(figsize=(5.5 * max(1, len(cols)), 1.9 * max(1, len(rows)) + 0.5))
@@ -132,4 +135,46 @@ def perimeter_report(metrics_a: list[Item], metrics_b: list[Item], metrics_c: li
             if i == 0 and j == 0:
                 ax.legend(fontsize=6)
     fig.tight_layout()
-    return {"table": table, "summary": summary, "plot": fig}
+    return fig
+
+
+def _example() -> tuple[dict[str, Any], dict[str, Any]]:
+    rng = np.random.default_rng(0)
+    steps = pl.DataFrame({"case": ["a"] * 20, "section": np.zeros(20, np.int32), "step": np.arange(20, dtype=np.int32),
+                          "state": np.arange(20, dtype=np.int32) % 10, "true_state": np.arange(20, dtype=np.int32) % 10,
+                          "est_arc_m": np.zeros(20), "true_arc_m": np.zeros(20), "err_cm": np.zeros(20),
+                          "reset": np.zeros(20, bool)})
+    metrics, steps_items = [], []
+    for em in ("discrete", "vonmises"):
+        for seed in (0, 1, 2):
+            row = {"case": "a", "section": 0, "n_steps": 20, "period": 48, "true_period": 48.2,
+                   "period_err_pct": -0.4, "step_cm": 1.3, "resets": int(rng.integers(0, 3)),
+                   "t_localize": int(rng.integers(5, 15)), "t_first": 2, "median_err_cm": float(rng.random()),
+                   "mean_err_cm": 1.0, "median_err_steps": float(rng.random() * 3), "median_first_cm": 1.0,
+                   "median_first_steps": 1.0, "frac_under_tol": 0.9}
+            if seed == 2:
+                row.update(t_localize=None, median_err_cm=None, mean_err_cm=None, median_err_steps=None)
+            coords = {"emission": em, "setting": {"name": "toy"}, "seed": {"n": seed}}
+            metrics.append(Item(coords, pl.from_arrow(pa.Table.from_pylist([row], schema=LOCALIZATION_METRICS.arrow))))
+            steps_items.append(Item(coords, steps))
+    def as_case(case: str) -> list[Item]:
+        return [Item(it.coords, it.value.with_columns(pl.lit(case).alias("case"))) for it in metrics[:2]]
+
+    return ({"metrics_a": metrics, "metrics_b": as_case("b"), "metrics_c": as_case("c"), "steps_a": steps_items,
+             "steps_b": steps_items[:2]}, {})
+
+
+@stage(
+    name="perimeter_report",
+    kind="report",
+    inputs={"metrics_a": Input(LOCALIZATION_METRICS, many=True), "metrics_b": Input(LOCALIZATION_METRICS, many=True),
+            "metrics_c": Input(LOCALIZATION_METRICS, many=True), "steps_a": Input(LOCALIZATION_STEPS, many=True),
+            "steps_b": Input(LOCALIZATION_STEPS, many=True)},
+    outputs={"table": Text(suffix=".md"), "summary": Table(PERIMETER_SUMMARY), "plot": Figure()},
+    example=_example,
+)
+def perimeter_report(metrics_a: list[Item], metrics_b: list[Item], metrics_c: list[Item], steps_a: list[Item],
+                     steps_b: list[Item]) -> dict[str, Any]:
+    """Localization over noise seeds: median and IQR of period error, resets, time to localize, errors."""
+    summary = gather([*metrics_a, *metrics_b, *metrics_c])
+    return {"table": markdown(summary), "summary": summary, "plot": state_figure(steps_a, steps_b)}

@@ -8,52 +8,16 @@ summary and a plot like Fig. 6.5.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import polars as pl
-import pyarrow as pa
 
 from statemerge.algorithms.period import period_search as search
-from statemerge.pipeline import Figure, Input, InputError, Json, Param, Table, TableSchema, stage
+from statemerge.pipeline import Figure, Input, InputError, Json, Param, Table, stage
+from statemerge.schemas.perimeter import PERIOD_CURVE
 from statemerge.schemas.trace import TRACE
-
-PERIOD_CURVE = TableSchema(
-    name="period_curve",
-    fields=(
-        pa.field("lag", pa.int32(), False),
-        pa.field("D", pa.float64(), False),
-        pa.field("best", pa.bool_(), False),
-    ),
-    doc="Trajectory mismatch D(l) of Algorithm 3 for each candidate period l; best marks L = argmin D.",
-)
-
-
-def compass_obs(trace: pl.DataFrame, train_steps: int, where: str) -> np.ndarray:
-    """The first ``train_steps`` compass symbols (0 = all) of a one-episode trace, shape (N,)."""
-    if trace["episode"].n_unique() > 1:
-        raise InputError(f"{where}: the trace has {trace['episode'].n_unique()} episodes; "
-                         "the period search takes one continuous run")
-    obs = trace.sort("step")["obs"]
-    if obs.null_count():
-        raise InputError(f"{where}: column 'obs' has {obs.null_count()} nulls (needs a compass symbol per step)")
-    o = obs.to_numpy().astype(np.int64)
-    if train_steps:
-        if train_steps > len(o):
-            raise InputError(f"{where}: train_steps = {train_steps} but the trace has only {len(o)} steps")
-        o = o[:train_steps]
-    return o
-
-
-def _example():
-    rng = np.random.default_rng(0)
-    base = np.repeat((-np.arange(8)) % 8, 6)  # one CCW loop of 48 steps
-    o = np.resize(base, 48 * 4 + 10)
-    o[rng.random(len(o)) < 0.03] = 0
-    n = len(o)
-    trace = pl.DataFrame({"episode": np.zeros(n, np.int32), "step": np.arange(n, dtype=np.int32),
-                          "t_ns": np.arange(n, dtype=np.int64) * 100_000_000,
-                          "action": ["MoveStraight"] * n, "obs": o.astype(np.int32),
-                          "reward": pl.Series([None] * n, dtype=pl.Float64)})
-    return {"trace": trace}, {}
+from statemerge.stages._perimeter import compass_obs, example_compass_trace
 
 
 @stage(
@@ -67,9 +31,9 @@ def _example():
               doc="also compare the incomplete last repetition (default: Algorithm 3 as written, n full rows)"),
     ],
     outputs={"curve": Table(PERIOD_CURVE), "summary": Json(), "plot": Figure()},
-    example=_example,
+    example=lambda: ({"trace": example_compass_trace()}, {}),
 )
-def period_search(trace: pl.DataFrame, *, train_steps: int, n_dirs: int, partial: bool) -> dict:
+def period_search(trace: pl.DataFrame, *, train_steps: int, n_dirs: int, partial: bool) -> dict[str, Any]:
     """Loop period L = argmin D(l) of a compass trace (Algorithm 3), bounded by the direction counter."""
     o = compass_obs(trace, train_steps, "stage 'period_search', input 'trace'")
     try:

@@ -9,44 +9,38 @@ approximation + Best-Fisher, discretised at bin centres or by exact bin integrat
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import polars as pl
 
 from statemerge.algorithms.pomdp import to_table
-from statemerge.algorithms.ring_hmm import learn_ring_hmm
+from statemerge.algorithms.ring_hmm import RingHMM
 from statemerge.pipeline import Input, InputError, Json, Param, Table, stage
 from statemerge.schemas.model import MODEL, STATE_LABELS
+from statemerge.schemas.perimeter import PERIOD_CURVE
 from statemerge.schemas.trace import TRACE
-from statemerge.stages.period_search import PERIOD_CURVE, compass_obs
-from statemerge.stages.period_search import _example as _trace_example
+from statemerge.stages._perimeter import compass_obs, compass_trace, example_compass_trace
+from statemerge.stages._shared import params_of
 
 
-def _example():
-    ins, _ = _trace_example()
+def _example() -> tuple[dict[str, Any], dict[str, Any]]:
     curve = pl.DataFrame({"lag": np.array([47, 48, 49], np.int32), "D": [0.5, 0.01, 0.5],
                           "best": [False, True, False]})
-    return {"trace": ins["trace"], "curve": curve}, {"emission": "vonmises"}
+    return {"trace": example_compass_trace(), "curve": curve}, {"emission": "vonmises"}
 
 
 @stage(
     name="ring_hmm",
     kind="learner",
     inputs={"trace": Input(TRACE), "curve": Input(PERIOD_CURVE)},
-    params=[
-        Param("train_steps", int, default=0, ge=0, doc="use the first N steps (0 = the whole trace)"),
-        Param("transition", str, default="stochastic", choices=("deterministic", "stochastic")),
-        Param("p_stay", float, default=0.1, ge=0.0, le=1.0, doc="P(s -> s) (stochastic)"),
-        Param("p_advance", float, default=0.8, ge=0.0, le=1.0, doc="P(s -> s+1) (stochastic)"),
-        Param("p_skip", float, default=0.1, ge=0.0, le=1.0, doc="P(s -> s+2) (stochastic)"),
-        Param("emission", str, default="discrete", choices=("discrete", "vonmises")),
-        Param("exact_bins", bool, default=False,
-              doc="von Mises: integrate the pdf over each bin instead of evaluating it at the centre"),
-    ],
+    params=[Param("train_steps", int, default=0, ge=0, doc="use the first N steps (0 = the whole trace)"),
+            *params_of(RingHMM, exclude=("period", "n_obs"))],
     outputs={"model": Table(MODEL), "labels": Table(STATE_LABELS), "summary": Json()},
     example=_example,
 )
 def ring_hmm(trace: pl.DataFrame, curve: pl.DataFrame, *, train_steps: int, transition: str, p_stay: float,
-             p_advance: float, p_skip: float, emission: str, exact_bins: bool) -> dict:
+             p_advance: float, p_skip: float, emission: str, exact_bins: bool) -> dict[str, Any]:
     """Ring HMM with L = argmin D(l) states; counted or von Mises emissions (thesis 6.5, 6.7)."""
     o = compass_obs(trace, train_steps, "stage 'ring_hmm', input 'trace'")
     best = curve.filter(pl.col("best"))
@@ -58,13 +52,13 @@ def ring_hmm(trace: pl.DataFrame, curve: pl.DataFrame, *, train_steps: int, tran
         raise InputError(f"stage 'ring_hmm': period {L} exceeds the {len(o)} training steps")
     if transition == "stochastic" and p_stay + p_advance + p_skip <= 0:
         raise InputError("stage 'ring_hmm': p_stay + p_advance + p_skip must be > 0")
-    model, info = learn_ring_hmm(o, L, transition=transition, p_stay=p_stay, p_advance=p_advance,
-                                 p_skip=p_skip, emission=emission, exact_bins=exact_bins)
+    est = RingHMM(L, transition=transition, p_stay=p_stay, p_advance=p_advance, p_skip=p_skip, emission=emission,
+                  exact_bins=exact_bins).fit(compass_trace(o))
     n = len(o)
     labels = pl.DataFrame({"episode": np.zeros(n, np.int32), "step": np.arange(n, dtype=np.int32),
-                           "state": info["labels"].astype(np.int32)})
-    summary = {"period": L, "n_train": n, "emission": emission, "transition": transition,
-               "zero_emission_entries": int((model.E == 0).sum())}
+                           "state": est.labels_.astype(np.int32)})
+    summary: dict[str, Any] = {"period": L, "n_train": n, "emission": emission, "transition": transition,
+                               "zero_emission_entries": int((est.model_.E == 0).sum())}
     if emission == "vonmises":
-        summary["kappa"] = float(info["kappa"])
-    return {"model": to_table(model), "labels": labels, "summary": summary}
+        summary["kappa"] = float(est.kappa_)
+    return {"model": to_table(est.model_), "labels": labels, "summary": summary}

@@ -125,3 +125,40 @@ def test_partial_repetition_matches_brute_force(n):
     assert np.allclose(mismatch(o, lags, n, partial=True), ref, rtol=0, atol=1e-12)
     # without the partial row it is Algorithm 3's normalisation exactly
     assert np.allclose(mismatch(o, lags, n), [_brute(o, l, n) for l in lags], rtol=0, atol=1e-12)
+
+
+def _chirp(n: int) -> np.ndarray:
+    """A steady counter-clockwise turn whose dwell per direction grows: no two loops match (not periodic)."""
+    d: list[int] = []
+    k = 0
+    while len(d) < n:
+        d += [(-k) % 8] * (5 + k)
+        k += 1
+    return np.array(d[:n])
+
+
+def test_non_periodic_trace_warns_at_the_edge_of_the_range():
+    import warnings
+
+    with pytest.warns(UserWarning, match="edge of the searched range"):
+        res = period_search(_chirp(1200))
+    assert res.period in (res.l_min, res.l_max)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")            # a periodic trace, period inside the range: no warning
+        assert period_search(_synthetic(300, 1000, np.random.default_rng(5)), l_min=250, l_max=330,
+                             n_loops=3).period == 300
+
+
+def test_period_search_stage_passes_the_warning_on():
+    """The stage warns too; the runner records a stage's warnings in the artifact's manifest."""
+    import polars as pl
+
+    from statemerge.stages.period_search import period_search as stage_fn
+
+    o = _chirp(1200)
+    n = len(o)
+    trace = pl.DataFrame({"episode": np.zeros(n, np.int32), "step": np.arange(n, dtype=np.int32),
+                          "t_ns": np.arange(n, dtype=np.int64), "action": ["MoveStraight"] * n,
+                          "obs": o.astype(np.int32), "reward": pl.Series([None] * n, dtype=pl.Float64)})
+    with pytest.warns(UserWarning, match="may not be periodic"):
+        stage_fn.func(trace=trace, train_steps=0, n_dirs=8, partial=False)
