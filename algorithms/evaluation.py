@@ -138,6 +138,7 @@ def evaluate_model(world: POMDP, goal: int, goal_percept_label: str, model: POMD
     """Score (mean over start states) of each planner using ``model`` in ``world``.
 
     The goal percept is given by its label (e.g. "4"); a model that never saw it gets R = 0 and no AP goal.
+    ``depth_limit = 6`` is FITTED: chosen because it reproduces Table 5.5 (see ``statemerge/departures.py``).
     One Q (seeded by ``seed``) is shared by the MDP-based planners; each planner's runs use their own
     stream derived from ``seed``, which also breaks the planners' ties (``ties``, see algorithms/planners.py).
     """

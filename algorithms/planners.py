@@ -12,6 +12,9 @@ Q of the underlying MDP (thesis eq. of 3.3): ``Q(s, a) = R(s) + gamma * sum_s' T
   together (a synchronous sweep), or
 * ``"value_iteration"``: exact Bellman backups to convergence.
 
+AP's search depth defaults to ``depth_limit = 6`` actions: a FITTED constant, chosen because it reproduces
+Table 5.5 (the thesis gives no limit); see ``statemerge/departures.py``.
+
 Unexperienced (s, a) get Q = 0 (thesis 5.4) and AP never uses them. A state with *no* experienced action at
 all (in a learned model: the goal, which always ended an episode) is terminal: its value is its reward,
 ``V(s) = R(s)`` -- without this the goal would be worth 0 and every Q would vanish. (Since R(s) does not

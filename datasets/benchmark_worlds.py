@@ -1,6 +1,7 @@
 """The 14 benchmark POMDP worlds of thesis section 5.3, the exploration-trace sampler and a closed-loop env.
 
-Figure 5.1 is missing from the text; these definitions (issue 4) reproduce Table 5.5.
+Figure 5.1 is missing from the text; these definitions (issue 4) are FITTED: among the readings of the prose,
+they are the ones that reproduce Table 5.5 with the true model (see ``statemerge/departures.py``).
 States are numbered 1..n in the thesis and indexed 0..n-1 here. Transitions are deterministic.
 
 * ``easy{4,8}_{na,al}`` -- a ring; goal = state n. a1: s -> s+1; a2: s -> s-1, and a2 from 1 goes to

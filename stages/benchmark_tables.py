@@ -32,7 +32,7 @@ from statemerge.schemas.benchmark import EXPLORATION, ROWS, SUMMARY, TABLE_ROWS
 
 PLANNER_COLS = ("AP", "MLS", "Voting", "QMDP")
 _KEY = ["protocol", "world", "learner", "planner", "trial"]
-_ROW_SCHEMA = {"world": pl.String, "learner": pl.String, "planner": pl.String, "trial": pl.Int32,
+_ROW_SCHEMA: Any = {"world": pl.String, "learner": pl.String, "planner": pl.String, "trial": pl.Int32,
                "reward": pl.Float64, "protocol": pl.String}
 #: baselines first, then the thesis's learners in table order, then any other learner alphabetically
 _BASELINE_ORDER = ("true", "true_lowest", "oracle", "uninformed", "uninformed_vi", "percept_as_state", "ioalergia")
@@ -299,8 +299,8 @@ def protocol_table(per_protocol: dict[str | None, _Cells], exploration: pl.DataF
             if exploration is not None and exploration.height:
                 e = exploration.filter((pl.col("world") == w) & (pl.col("protocol") == proto))
                 if e.height:
-                    visits = float(e["goal_visits"].mean())
-                    frac = float((e["goal_visits"] >= 1).mean())
+                    g = e["goal_visits"].to_numpy()
+                    visits, frac = float(g.mean()), float((g >= 1).mean())
             orc = cells.get(w, oracle, "Avg")
             cands = [(c["mean"], lrn) for lrn in cells.learners if lrn not in skip
                      and (c := cells.get(w, lrn, "Avg")) is not None]

@@ -20,7 +20,10 @@ obs = { topic = "/percept", field = "symbol" }
 episode = { topic = "/episode", field = "episode" }
 
 [experiments.small]
-axes = { world = [{ name = "harder4_al", k = 4 }, { name = "gold6_na", k = 6 }], trial = { range = [0, 2] }, protocol = ["episodic", "single"] }
+[experiments.small.axes]
+world = [{ name = "harder4_al", k = 4 }, { name = "gold6_na", k = 6 }]
+trial = { range = [0, 2] }
+protocol = ["episodic", "single"]
 
 [experiments.small.nodes.explore]
 stage = "benchmark_world"
@@ -162,3 +165,29 @@ def test_stage_contract(name, tmp_path):
 
     load_registry(["statemerge.registry"])
     check_stage(REGISTRY[name], tmp_path, ["statemerge.registry"])
+
+
+def test_docs_snippet_adds_a_learner_to_the_tables(tmp_path):
+    """docs/writing-stages.md: a learner node + its evaluation + one entry in tables.inputs.rows is all it takes."""
+    import re
+    import tomllib
+
+    from conftest import REPO
+    from statemerge.pipeline.config import build_plan, load_config
+    from statemerge.pipeline.execute import load_registry
+
+    load_registry(["statemerge.registry"])
+    doc = (REPO / "docs" / "writing-stages.md").read_text()
+    section = doc[doc.index("## Adding a learner to the benchmark tables"):]
+    snippet = re.search(r"```toml\n(.*?)```", section, re.S).group(1).replace('stage = "mylearner"',
+                                                                              'stage = "uninformed"')
+    bench = (REPO / "experiments" / "benchmarks.toml").read_text()
+    bench = bench.replace('"eval_smtc.rows",', '"eval_smtc.rows", "eval_mylearner.rows",')
+    config = '[pipeline]\nregistry = ["statemerge.registry"]\n' + bench + "\n" + snippet
+    tomllib.loads(config)
+    (tmp_path / "pipeline.toml").write_text(config)
+    plan = build_plan(load_config(tmp_path / "pipeline.toml"), "benchmarks",
+                      ["axes.trial=[0]", "axes.world=[{name='easy4_na', k=4}]"])
+    tables = plan.nodes["tables"][0]
+    nodes = {inst.node for inst, _ in tables.inputs["rows"].refs}
+    assert "eval_mylearner" in nodes and len(plan.nodes["mylearner"]) == 2   # both protocols

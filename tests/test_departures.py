@@ -4,7 +4,6 @@ import subprocess
 import sys
 
 from conftest import REPO
-
 from statemerge.departures import DEPARTURES, for_experiment, render_markdown
 
 
