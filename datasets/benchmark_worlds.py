@@ -1,4 +1,4 @@
-"""The 14 benchmark POMDP worlds of thesis section 5.3, the exploration-trace sampler and a closed-loop env.
+"""The 14 benchmark POMDP worlds of thesis section 5.3 and the exploration-trace sampler.
 
 Figure 5.1 is missing from the text; these definitions (issue 4) are FITTED: among the readings of the prose,
 they are the ones that reproduce Table 5.5 with the true model (see ``statemerge/departures.py``).
@@ -18,7 +18,7 @@ States are numbered 1..n in the thesis and indexed 0..n-1 here. Transitions are 
   Percept (r, status), status 1 = gold in this room, 2 = not in this room, 3 = in hand, numbered
   (r-1)*3 + status: 6 percepts in Gold 6 (fully observable), 9 in Gold 12 (aliased).
 
-The goal is absorbing in the POMDP (every action loops on it): the env and the exploration sampler end an
+The goal is absorbing in the POMDP (every action loops on it): the evaluator and the exploration sampler end an
 episode on entering it, so its transitions are never used for simulation; a planner given the true model
 sees a goal worth R/(1-gamma), which ranks actions exactly as a terminal goal would.
 
@@ -42,7 +42,6 @@ __all__ = [
     "ExplorationTrace",
     "sample_exploration",
     "PROTOCOLS",
-    "BenchmarkEnv",
 ]
 
 WORLD_NAMES: tuple[str, ...] = tuple(
@@ -244,39 +243,3 @@ def sample_exploration(world: World, steps: int = 200, seed: int = 0, restart: s
     if ep_len:
         lengths.append(ep_len)
     return ExplorationTrace(obs=obs, act=act, lengths=np.asarray(lengths, dtype=np.int64), states=states)
-
-
-class BenchmarkEnv:
-    """Closed-loop env: ``reset(seed, start=None) -> percept``, ``step(action) -> (percept, done)``.
-
-    Percepts are percept numbers (1..P); actions are indices or labels ("a1"...). ``done`` is True on entering
-    the goal. The true state is kept private (``_state``) for the evaluator's bookkeeping only.
-    """
-
-    def __init__(self, world: World) -> None:
-        self.world = world
-        self._rng = np.random.default_rng(0)
-        self._state = 0
-
-    def reset(self, seed: int | None = None, start: int | None = None) -> int:
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        S = self.world.n_states
-        self._state = int(self._rng.integers(S)) if start is None else int(start)
-        return self._percept()
-
-    def _percept(self) -> int:
-        m = self.world.model
-        return int(m.obs_labels[_sample(self._rng, m.E[self._state])])
-
-    @property
-    def done(self) -> bool:
-        return self._state == self.world.goal
-
-    def step(self, action: int | str) -> tuple[int, bool]:
-        m = self.world.model
-        a = m.action_labels.index(action) if isinstance(action, str) else int(action)
-        if not 0 <= a < m.n_actions:
-            raise ValueError(f"action {action!r} out of range for world {self.world.name}")
-        self._state = _sample(self._rng, m.T[a, self._state])
-        return self._percept(), self.done

@@ -6,7 +6,6 @@ import pytest
 from statemerge.algorithms.trace import Trace
 from statemerge.datasets.benchmark_worlds import (
     WORLD_NAMES,
-    BenchmarkEnv,
     make_world,
     sample_exploration,
 )
@@ -89,15 +88,7 @@ def test_exploration_is_seeded():
         sample_exploration(w, 0)
 
 
-def test_env_closed_loop():
-    w = make_world("hard4_na")
-    env = BenchmarkEnv(w)
-    assert env.reset(seed=1, start=0) == 1
-    assert env.step("a1") == (2, False)
-    assert env.step(0) == (3, False)
-    assert env.step("a1") == (4, True)
-    env.reset(start=2)
-    assert env.step("a2") == (1, False)
+def test_unknown_world():
     with pytest.raises(ValueError):
         make_world("easy5_na")
 
