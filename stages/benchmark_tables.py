@@ -35,7 +35,7 @@ _KEY = ["protocol", "world", "learner", "planner", "trial"]
 _ROW_SCHEMA: Any = {"world": pl.String, "learner": pl.String, "planner": pl.String, "trial": pl.Int32,
                "reward": pl.Float64, "protocol": pl.String}
 #: baselines first, then the thesis's learners in table order, then any other learner alphabetically
-_BASELINE_ORDER = ("true", "true_lowest", "oracle", "uninformed", "uninformed_vi", "percept_as_state", "ioalergia")
+_BASELINE_ORDER = ("true", "true_lowest", "oracle", "uninformed", "percept_as_state", "ioalergia")
 
 
 def thesis_table_of(learner: str) -> str | None:
@@ -185,19 +185,11 @@ def bold_counts(cells: _Cells, random_learner: str) -> tuple[int, int, int]:
 
 def uninformed_check(cells: _Cells, random_learner: str, uninformed: str) -> list[str]:
     """The uninformed model's cells against random actions: the CI of each cell and whether it holds random."""
-    out: list[str] = []
-    for lrn, how in ((uninformed, "Q by the thesis's Q-learning, as every learner: the row bold cells must beat"),
-                     (uninformed + "_vi", "exact Q by value iteration: its planners' ties are exact")):
-        out += _uninformed_rows(cells, random_learner, lrn, how)
-    return out
-
-
-def _uninformed_rows(cells: _Cells, random_learner: str, uninformed: str, how: str) -> list[str]:
     if not any(k[1] == uninformed for k in cells.c):
         return []
     lines = ["| World | random (exact) | " + " | ".join(f"{p} mean [95% CI]" for p in (*PLANNER_COLS, "Avg"))
              + " | exact random inside every CI |", "|---" * 8 + "|"]
-    inside_all = 0
+    inside_all = misses = 0
     for w in cells.worlds:
         ex = cells.get(w, random_learner + "_exact", "Random")
         r = ex["mean"] if ex else None
@@ -209,12 +201,17 @@ def _uninformed_rows(cells: _Cells, random_learner: str, uninformed: str, how: s
                 continue
             hit = r is not None and c["ci_low"] - 1e-12 <= r <= c["ci_high"] + 1e-12
             ok &= hit
+            misses += not hit
             row.append(f"{_fmt(c['mean'])} [{_fmt(c['ci_low'])}, {_fmt(c['ci_high'])}]" + ("" if hit else " ✗"))
         inside_all += ok
         lines.append("| " + " | ".join(row) + f" | {'yes' if ok else 'no'} |")
-    return [f"**{uninformed}** ({how}): the uninformed model (uniform T, E, pi; the same goal percept) holds the "
-            f"exact random value inside the 95% CI of every planner cell in {inside_all} of {len(cells.worlds)} "
-            "worlds.", "", *lines, ""]
+    n_cells = sum(1 for w in cells.worlds for p in (*PLANNER_COLS, "Avg") if cells.get(w, uninformed, p))
+    return [f"The uninformed model (uniform T, E, pi; the same goal percept; its Q ties exactly, under Q-learning "
+            f"too, so every planner acts at random) holds the exact random value inside the 95% CI of every planner "
+            f"cell in {inside_all} of {len(cells.worlds)} worlds, and inside {n_cells - misses} of its {n_cells} "
+            "cells (a 95% CI misses the true mean in 5% of cells by construction; NA and AL worlds of one "
+            "diagram share the uninformed row's seeds, so their rows are equal). ✗: the exact value lies outside.",
+            "", *lines, ""]
 
 
 def table_5_5(cells: _Cells) -> list[str]:
@@ -243,8 +240,7 @@ def peer_summary(cells: _Cells, peers: list[str], random_learner: str) -> list[s
     present = [p for p in peers if any(k[1] == p for k in cells.c)]
     if not present:
         return []
-    skip = {random_learner, random_learner + "_exact", "true", "true_lowest", "oracle", "uninformed", "uninformed_vi",
-            *present}
+    skip = {random_learner, random_learner + "_exact", "true", "true_lowest", "oracle", "uninformed", *present}
     lines = ["Learners whose planner-averaged reward (Avg) beats the baseline significantly (z > 1.96 against its "
              "Avg cell, thesis 5.4 formula); in parentheses the number of the four planners in which it does.", "",
              "| World | " + " | ".join(f"beat {p}" for p in present) + " |", "|---" * (len(present) + 1) + "|"]
@@ -287,7 +283,7 @@ def protocol_table(per_protocol: dict[str | None, _Cells], exploration: pl.DataF
     protos = [p for p in per_protocol if p is not None]
     if not protos:
         return []
-    skip = {"true", "true_lowest", oracle, random_learner, random_learner + "_exact", "uninformed", "uninformed_vi"}
+    skip = {"true", "true_lowest", oracle, random_learner, random_learner + "_exact", "uninformed"}
     lines = ["| World | protocol | goal visits / trace (mean) | traces with >= 1 | oracle Avg | best learner (Avg) "
              "| its Avg | bold |", "|---|---|---|---|---|---|---|---|"]
     for w in WORLD_NAMES:
