@@ -1,6 +1,7 @@
-"""The 14 benchmark POMDP worlds of thesis section 5.3, the exploration-trace sampler and a closed-loop env.
+"""The 14 benchmark POMDP worlds of thesis section 5.3 and the exploration-trace sampler.
 
-Figure 5.1 is missing from the text; these definitions (issue 4) reproduce Table 5.5.
+Figure 5.1 is missing from the text; these definitions (issue 4) are FITTED: among the readings of the prose,
+they are the ones that reproduce Table 5.5 with the true model (see ``statemerge/departures.py``).
 States are numbered 1..n in the thesis and indexed 0..n-1 here. Transitions are deterministic.
 
 * ``easy{4,8}_{na,al}`` -- a ring; goal = state n. a1: s -> s+1; a2: s -> s-1, and a2 from 1 goes to
@@ -17,7 +18,7 @@ States are numbered 1..n in the thesis and indexed 0..n-1 here. Transitions are 
   Percept (r, status), status 1 = gold in this room, 2 = not in this room, 3 = in hand, numbered
   (r-1)*3 + status: 6 percepts in Gold 6 (fully observable), 9 in Gold 12 (aliased).
 
-The goal is absorbing in the POMDP (every action loops on it): the env and the exploration sampler end an
+The goal is absorbing in the POMDP (every action loops on it): the evaluator and the exploration sampler end an
 episode on entering it, so its transitions are never used for simulation; a planner given the true model
 sees a goal worth R/(1-gamma), which ranks actions exactly as a terminal goal would.
 
@@ -40,7 +41,7 @@ __all__ = [
     "make_world",
     "ExplorationTrace",
     "sample_exploration",
-    "BenchmarkEnv",
+    "PROTOCOLS",
 ]
 
 WORLD_NAMES: tuple[str, ...] = tuple(
@@ -180,20 +181,35 @@ def _sample(rng: np.random.Generator, p: np.ndarray) -> int:
     return int(min(np.searchsorted(c, rng.random() * c[-1], side="right"), len(p) - 1))
 
 
+#: exploration protocols: "episodic" (a restart after the goal starts a new logged episode) and "single" (the
+#: thesis's "sequence of 200 observations": one logged sequence, the restart is not marked)
+PROTOCOLS: tuple[str, ...] = ("episodic", "single")
+
+
 def sample_exploration(world: World, steps: int = 200, seed: int = 0, restart: str = "nongoal",
-                       first_start: str = "uniform") -> ExplorationTrace:
+                       first_start: str = "uniform", protocol: str = "episodic") -> ExplorationTrace:
     """Uniformly random actions until ``steps`` steps are logged.
 
     The first episode starts in a uniformly random state (``first_start="uniform"``; ``"nongoal"`` excludes
-    the goal). Entering the goal ends an episode; that step is logged with the goal percept and no action
-    (act = -1). The next episode starts in a uniformly random non-goal state (``restart="nongoal"``) or
-    any state (``restart="uniform"``; a goal start is a one-step episode). Shapes: all arrays (steps,)
-    except lengths (E,).
+    the goal). Entering the goal puts the robot back in a uniformly random non-goal state
+    (``restart="nongoal"``) or any state (``restart="uniform"``). What the log says about it depends on
+    ``protocol``:
+
+    * ``"episodic"``: the goal step ends an episode and is logged with the goal percept and no action
+      (act = -1); the restart begins the next episode (a goal start is a one-step episode);
+    * ``"single"``: one sequence of ``steps`` observations. The goal step is logged with the goal percept and
+      the random action the robot takes there, as at any other step; the next step is the restart state, with
+      no episode boundary, so a learner sees a transition goal -> restart state under that action (the world's
+      goal is absorbing: without the restart the rest of the trace would be spent at the goal).
+
+    Shapes: all arrays (steps,) except lengths (E,).
     """
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     if restart not in ("nongoal", "uniform") or first_start not in ("nongoal", "uniform"):
         raise ValueError("restart/first_start must be 'nongoal' or 'uniform'")
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
     rng = np.random.default_rng(seed)
     m = world.model
     S, A = m.n_states, m.n_actions
@@ -211,6 +227,10 @@ def sample_exploration(world: World, steps: int = 200, seed: int = 0, restart: s
         states[t] = s
         obs[t] = int(m.obs_labels[_sample(rng, m.E[s])])
         ep_len += 1
+        if s == world.goal and protocol == "single":
+            act[t] = int(rng.integers(A))
+            s = start(restart)
+            continue
         if s == world.goal:
             act[t] = -1
             lengths.append(ep_len)
@@ -223,39 +243,3 @@ def sample_exploration(world: World, steps: int = 200, seed: int = 0, restart: s
     if ep_len:
         lengths.append(ep_len)
     return ExplorationTrace(obs=obs, act=act, lengths=np.asarray(lengths, dtype=np.int64), states=states)
-
-
-class BenchmarkEnv:
-    """Closed-loop env: ``reset(seed, start=None) -> percept``, ``step(action) -> (percept, done)``.
-
-    Percepts are percept numbers (1..P); actions are indices or labels ("a1"...). ``done`` is True on entering
-    the goal. The true state is kept private (``_state``) for the evaluator's bookkeeping only.
-    """
-
-    def __init__(self, world: World) -> None:
-        self.world = world
-        self._rng = np.random.default_rng(0)
-        self._state = 0
-
-    def reset(self, seed: int | None = None, start: int | None = None) -> int:
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        S = self.world.n_states
-        self._state = int(self._rng.integers(S)) if start is None else int(start)
-        return self._percept()
-
-    def _percept(self) -> int:
-        m = self.world.model
-        return int(m.obs_labels[_sample(self._rng, m.E[self._state])])
-
-    @property
-    def done(self) -> bool:
-        return self._state == self.world.goal
-
-    def step(self, action: int | str) -> tuple[int, bool]:
-        m = self.world.model
-        a = m.action_labels.index(action) if isinstance(action, str) else int(action)
-        if not 0 <= a < m.n_actions:
-            raise ValueError(f"action {action!r} out of range for world {self.world.name}")
-        self._state = _sample(self._rng, m.T[a, self._state])
-        return self._percept(), self.done

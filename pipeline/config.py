@@ -318,9 +318,11 @@ def _check_experiment(cfg: Config, name: str, exp: Any) -> None:
             if not isinstance(a, str):
                 raise ConfigError(f"{nwhere}.over: expected a list of axis names, found {shorten(repr(a))}")
         for slot, ref in node.get("inputs", {}).items():
-            if not (isinstance(ref, str) or ref is False):
-                raise ConfigError(f"{nwhere}.inputs.{slot}: expected \"node.output\", \"file:path\" or false, "
-                                  f"got {shorten(repr(ref))}")
+            # a list of "node.output" may feed a gathering input (the plan checks that the slot gathers)
+            is_list = isinstance(ref, list) and ref and all(isinstance(r, str) for r in ref)
+            if not (isinstance(ref, str) or ref is False or is_list):
+                raise ConfigError(f"{nwhere}.inputs.{slot}: expected \"node.output\", \"file:path\", a list of "
+                                  f"\"node.output\" or false, got {shorten(repr(ref))}")
 
 
 # ---------------------------------------------------------------- --set overrides

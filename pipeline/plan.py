@@ -108,7 +108,18 @@ class Plan:
 # ---------------------------------------------------------------- the experiment after --set
 
 #: a wired slot: (node, output) of another node, an external file, or None (unwired)
-Wire = tuple[str, str] | ExternalFile | None
+#: where an input slot's data comes from: one (node, output), several (a gathering input wired to a list of
+#: "node.output"), an external file, or nothing
+Wire = tuple[str, str] | list[tuple[str, str]] | ExternalFile | None
+
+
+def _node_refs(ref: Wire) -> list[tuple[str, str]]:
+    """The (node, output) pairs a wired slot reads: none, one, or several."""
+    if isinstance(ref, tuple):
+        return [ref]
+    if isinstance(ref, list):
+        return ref
+    return []
 
 
 @dataclass
@@ -269,14 +280,28 @@ def _wire_slot(ex: _Experiment, node: _Node, slot: str, out_types: dict[str, dic
         names = ", ".join(f"{m}.{o}" for m, o in cands)
         raise ConfigError(f"{where}: several nodes produce '{inp.type_name}' ({names}); "
                           f"choose one with inputs = {{{slot} = \"node.output\"}}")
+    if isinstance(ref, list) and inp.many and ref and all(isinstance(r, str) and not r.startswith("file:")
+                                                          for r in ref):
+        # a gathering input wired to several nodes: their instances, in the order listed
+        return [_node_output(ex, node, slot, r, out_types) for r in ref]
     if not isinstance(ref, str):
-        raise ConfigError(f"{where}: expected \"node.output\", \"file:path\" or false, got {shorten(repr(ref))}")
+        lists = " or a list of \"node.output\"" if inp.many else ""
+        raise ConfigError(f"{where}: expected \"node.output\", \"file:path\"{lists} or false, "
+                          f"got {shorten(repr(ref))}")
     if ref.startswith("file:"):
         if inp.type is not FILE:
             raise ConfigError(f"{where}: a file: input needs a FILE slot, but '{slot}' takes '{inp.type_name}'")
         p = Path(ref[5:])
         p = p if p.is_absolute() else ex.cfg.root / p  # relative to the root config's folder
         return ExternalFile(p, hash_external(p, where))
+    return _node_output(ex, node, slot, ref, out_types)
+
+
+def _node_output(ex: _Experiment, node: _Node, slot: str, ref: str,
+                 out_types: dict[str, dict[str, str]]) -> tuple[str, str]:
+    """(node, output) named by ``ref`` ("node" or "node.output") for input ``slot`` of ``node``."""
+    inp = node.stage.inputs[slot]
+    where = f"{node.where}.inputs.{slot}"
     m, _, o = ref.partition(".")
     if m not in ex.nodes or m == node.name:
         raise ConfigError(f"{where}: '{shorten(ref)}' names no other node of the experiment")
@@ -306,8 +331,8 @@ def _topological_order(ex: _Experiment, wiring: dict[str, dict[str, Wire]]) -> l
             raise ConfigError(f"{ex.where}: the nodes form a cycle: {' -> '.join(path + [n])}")
         state[n] = 1
         for ref in wiring[n].values():
-            if isinstance(ref, tuple):
-                visit(ref[0], path + [n])
+            for m, _ in _node_refs(ref):
+                visit(m, path + [n])
         state[n] = 2
         order.append(n)
 
@@ -339,8 +364,8 @@ def _node_axes(ex: _Experiment, order: list[str], wiring: dict[str, dict[str, Wi
         else:
             mine = set(used)
             for ref in wiring[n].values():
-                if isinstance(ref, tuple):
-                    mine |= set(node_axes[ref[0]])
+                for m, _ in _node_refs(ref):
+                    mine |= set(node_axes[m])
         node_axes[n] = [a for a in ex.axes if a in mine]
         for slot, ref in wiring[n].items():
             if isinstance(ref, tuple) and not set(node_axes[ref[0]]) <= mine and not node.stage.inputs[slot].many:
@@ -412,9 +437,10 @@ def _expand(ex: _Experiment, order: list[str], wiring: dict[str, dict[str, Wire]
                 elif isinstance(ref, ExternalFile):
                     inputs[slot] = Binding(external=ref, many=many)
                 else:
-                    m, o = ref
-                    shared = [a for a in node_axes[m] if a in coords]
-                    refs = tuple((inst, o) for c, inst in index[m] if all(c[a] == coords[a] for a in shared))
+                    refs: tuple[tuple[Instance, str], ...] = ()
+                    for m, o in _node_refs(ref):
+                        shared = [a for a in node_axes[m] if a in coords]
+                        refs += tuple((inst, o) for c, inst in index[m] if all(c[a] == coords[a] for a in shared))
                     inputs[slot] = Binding(refs=refs, many=many)
             inst = Instance(node=n, stage=sd, coords=coords, params=params, inputs=inputs, code_version=cv)
             inst.key = instance_key(sd.name, cv, params, inputs)

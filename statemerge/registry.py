@@ -38,6 +38,7 @@ STAGES = [
     "statemerge.stages.arm_report",
     "statemerge.stages.nomad_sim", "statemerge.stages.nomad_evaluate", "statemerge.stages.nomad_baselines",
     "statemerge.stages.nomad_table", "statemerge.stages.nomad_aliasing",
+    "statemerge.stages.uninformed", "statemerge.stages.percept_as_state", "statemerge.stages.ioalergia",
 ]
 
 COMMANDS = ["statemerge.datasets.inspect:inspect_command"]

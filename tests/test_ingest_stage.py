@@ -174,5 +174,5 @@ def test_bad_mapping_is_a_param_error(tmp_path: Path) -> None:
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
     assert "stage 'ingest': parameter 'mapping'" in p.stderr
     assert "mapping.obs.feild: not a known key (expected one of: " in p.stderr
-    assert "got string 'symbol' (got" in p.stderr
+    assert "got string 'symbol'" in p.stderr and "(got {" not in p.stderr  # the reason quotes the value once
     assert _ingest_artifacts(proj) == []
