@@ -28,6 +28,7 @@ import numpy as np
 import polars as pl
 
 from statemerge.algorithms.avg_reward import policy_intervals
+from statemerge.departures import for_experiment, render_markdown
 from statemerge.pipeline import Figure, Input, Item, Param, Table, Text, stage
 from statemerge.schemas.arm import ARM_EVAL, ARM_PATH, ARM_POLICY
 from statemerge.schemas.trace import TRACE
@@ -345,6 +346,7 @@ def arm_report(learned: list[Item], baselines: pl.DataFrame, policies: list[Item
 
     all_rows = pl.concat([base.with_columns(pl.col("group").cast(pl.String)),
                           lrows.drop("_feature")] if lrows.height else [base], how="vertical")
+    lines += ["", "## Departures from the thesis", "", render_markdown(for_experiment("arm"), heading_level=3)]
     return {"table": "\n".join(lines) + "\n", "fig_7_13": f13, "fig_7_12": f12, "fig_7_10": f10, "rows": all_rows}
 
 

@@ -39,6 +39,7 @@ from statemerge.algorithms.pomdp import POMDP
 from statemerge.algorithms.trace import Trace
 from statemerge.algorithms.value_iteration import value_iteration_q
 from statemerge.datasets.chapter4 import CORRECT_POLICY, gaussian_world, two_state_model
+from statemerge.departures import for_experiment, render_markdown
 from statemerge.pipeline import Figure, Input, InputError, Item, Json, Table, Text, stage
 from statemerge.schemas.chapter4 import CONVERGENCE, RUNS
 from statemerge.schemas.trace import TRACE, TRUTH
@@ -51,28 +52,6 @@ TIE = 1e-6         # nats: |BW - SGA| below this is a tie
 LOWER_MAX = 1e-3   # nats: a run ending this far below the other initialisation's result is at a lower maximum
 TRUE_MEANS = {"reward": (0.0, 1.0), "x1": (10.0, 5.0), "x2": (5.0, 10.0)}  # per state s1, s2 (thesis 4.4)
 
-DEPARTURES = """\
-* **Initial model.** The thesis does not say how BW and SGA were initialised; ours start from the same
-  seeded random transitions (rows uniform on [0.001, 1.001), normalised), a uniform fixed initial
-  distribution, and (4.3) the true emissions held fixed.
-* **SGA.** The learning rate is not given in 4.3. Ours is the largest of the swept rates at which SGA
-  never lost likelihood on any seed; the gradient is averaged over the cases (4.1) and every step is
-  projected back onto the probability simplex (the thesis does not say how SGA keeps probabilities
-  valid).
-* **Policy check.** 4.3 gives no discount for its 100 value-iteration steps; ours is 0.9. Ties between
-  actions count as not correct.
-* **Iterations.** BW and SGA run a fixed number of iterations (300 in 4.3, 30 in 4.4) so that every
-  run has the same length; the thesis's figures show fewer.
-* **4.4 observations.** The reward (0 in s1, 1 in s2, logged exactly) is one of the three observation
-  columns and is modelled, like x1 and x2, as a Gaussian with the fixed variance of the readings; its
-  learned mean is the learned utility. The thesis's text gives state 1 the means (10, 5) and its
-  caption (5, 10); ours follows the text (the states are symmetric). The initial distribution is
-  uniform and fixed. "The true model's likelihood" is that of the true parameters in the learner's
-  family (the same variance on every column).
-* **Beyond the thesis.** 20 seeds per setting instead of single runs; 500 and 5000 cases and a variance
-  of 9 besides the thesis's 50 cases with variance 1; the transition estimate of counting the true
-  states of the same trace as the data's own ceiling.
-"""
 
 
 # ------------------------------------------------------------------------------------------------
@@ -840,7 +819,7 @@ def _markdown(cmp: dict[str, Any], pol: dict[str, Any], gs: dict[str, Any], summ
                     L.append(f"| Q(s{s + 1}, a{a + 1}) after {m10} iterations | {_f(r['Q'][m10, s, a])} | - | "
                              f"{_f(r['Q_true'][s, a])} |")
         L.append(f"| log-likelihood (nats) | {_f(r['ll'][-1], 2)} | - | {_f(r['ll_true'], 2)} |")
-    L += ["", "## Departures from the thesis", "", DEPARTURES]
+    L += ["", "## Departures from the thesis", "", render_markdown(for_experiment("chapter4"), heading_level=3)]
     return "\n".join(L) + "\n"
 
 

@@ -29,6 +29,7 @@ import polars as pl
 from statemerge.algorithms.evaluation import cell_stats, random_baseline_exact, z_statistic
 from statemerge.datasets.nomad import ROBOT_PARAMS, WORLD_PARAMS, NomadWorld, load_world, robot_from_params
 from statemerge.datasets.nomad_eval import true_model
+from statemerge.departures import for_experiment, render_markdown
 from statemerge.pipeline import Figure, Input, Item, Param, Table, Text, stage
 from statemerge.schemas.nomad import RUNS, TABLE_56
 from statemerge.schemas.trace import TRACE, TRUTH
@@ -391,6 +392,7 @@ def nomad_table(*, table_trials: int, max_actions: int, world: str, worlds: dict
             lines.append(f"| {label} | {_fmt(c['mean'], 3)} ± {_fmt(c['sd'], 3)} | {_fmt(a['mean'], 3)} ± "
                          f"{_fmt(a['sd'], 3)} | {th[0]:.3f} ± {th[1]:.3f} |")
     lines += ["", Z_NOTE, ""]
+    lines += ["## Departures from the thesis", "", render_markdown(for_experiment("nomad"), heading_level=3)]
     tz = [(lrn, p, v[2], z_statistic(v[0], v[1], 5, THESIS_RANDOM[0], THESIS_RANDOM[1], 55))
           for lrn, row in THESIS_5_6.items() for p, v in row.items() if p == "AP"]
     lines.append("Thesis z (AP column) printed / by the printed formula from its own means and sd: "

@@ -16,6 +16,7 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 
+from statemerge.departures import for_experiment, render_markdown
 from statemerge.pipeline import Figure, Input, Item, Table, Text, stage
 from statemerge.schemas.perimeter import LOCALIZATION_METRICS, LOCALIZATION_STEPS, PERIMETER_SUMMARY
 
@@ -99,6 +100,7 @@ def markdown(summary: pl.DataFrame) -> str:
               ("median_err_steps", "median_first_steps")]
         lines.append(f"| {r['setting']} | {r['emission']} | {r['case']} | {r['section']} | {len(r['seed'])} | "
                      + " | ".join(cells) + f" | {ok[0]:.2f} | {ok[1]:.2f} |")
+    lines += ["", "## Departures from the thesis", "", render_markdown(for_experiment("perimeter"), heading_level=3)]
     return "\n".join(lines) + "\n"
 
 
