@@ -704,7 +704,7 @@ def _viterbi(logpi, logT, logB, act, starts, lengths, out):  # pragma: no cover 
 
 
 def viterbi(model: POMDP, obs: np.ndarray, act: np.ndarray | None, lengths: np.ndarray | None,
-            emission: Emission | None = None, return_logprob: bool = False):
+            emission: Emission | None = None, return_logprob: bool = False) -> np.ndarray | tuple[np.ndarray, float]:
     """Most likely state sequence, shape (N,) int64 (ties to the lowest state index).
 
     With ``return_logprob`` also returns the joint log-probability of that path (nats).

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 
 from statemerge.algorithms._common import relabel_first_appearance, trace_arrays
 from statemerge.algorithms._validation import Interval
@@ -186,7 +187,8 @@ def _bfmm(obs, act, valid, k, m, n_obs, n_act):  # pragma: no cover - numba
     return out
 
 
-def merge(obs, act, lengths, k: int, n_obs: int | None = None, n_actions: int | None = None,
+def merge(obs: ArrayLike, act: ArrayLike, lengths: ArrayLike, k: int, n_obs: int | None = None,
+          n_actions: int | None = None,
           online_m: int | None = None) -> np.ndarray:
     """BFMM state labels, int64 (N,), values 0..min(K, N)-1 numbered by first appearance.
 
@@ -213,7 +215,8 @@ def merge(obs, act, lengths, k: int, n_obs: int | None = None, n_actions: int | 
     return relabel_first_appearance(slots)
 
 
-def log_likelihood(labels, obs, act, lengths, n_states: int, n_obs: int, n_actions: int) -> float:
+def log_likelihood(labels: ArrayLike, obs: ArrayLike, act: ArrayLike, lengths: ArrayLike, n_states: int, n_obs: int,
+                   n_actions: int) -> float:
     """The Viterbi-approximated (count-form) log-likelihood of a labelling, nats."""
     T, E, _ = count_arrays(labels, obs, act, lengths, n_states, n_obs, n_actions)
 

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from typing import Any, Self
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from statemerge.algorithms._validation import Interval
 from statemerge.algorithms.base import Estimator
@@ -20,7 +21,8 @@ from statemerge.algorithms.trace import Trace, TraceError, as_trace
 __all__ = ["Counting", "estimate_by_counting", "count_arrays"]
 
 
-def count_arrays(labels, obs, act, lengths, n_states: int, n_obs: int, n_actions: int):
+def count_arrays(labels: ArrayLike, obs: ArrayLike, act: ArrayLike, lengths: ArrayLike, n_states: int, n_obs: int,
+                 n_actions: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Raw counts (T (A, S, S), E (S, O), pi (S,)) as float arrays; the trace is checked by :class:`Trace`."""
     tr = Trace(obs, act, lengths, n_obs=n_obs, n_actions=n_actions)
     labels = np.asarray(labels, dtype=np.int64)
@@ -37,7 +39,8 @@ def count_arrays(labels, obs, act, lengths, n_states: int, n_obs: int, n_actions
     return T, E, pi
 
 
-def estimate_by_counting(labels, obs, act, lengths, n_states: int, n_obs: int, n_actions: int,
+def estimate_by_counting(labels: ArrayLike, obs: ArrayLike, act: ArrayLike, lengths: ArrayLike, n_states: int,
+                         n_obs: int, n_actions: int,
                          smoothing: float = 0.0) -> POMDP:
     """Frequency estimate of T per action, E and pi from state labels (N,).
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 
 from statemerge.algorithms._common import find_root as _find
 from statemerge.algorithms._common import relabel_first_appearance, trace_arrays
@@ -74,7 +75,7 @@ def _compute_distances(obs, act, valid, ac, ab, af):  # pragma: no cover - numba
     return M
 
 
-def similarity_matrix(obs, act, lengths, variant: str = "cbf") -> np.ndarray:
+def similarity_matrix(obs: ArrayLike, act: ArrayLike, lengths: ArrayLike, variant: str = "cbf") -> np.ndarray:
     """Algorithm 1: the (N, N) int32 similarity matrix M of the variant (diagonal 0)."""
     obs, act, lengths, valid = trace_arrays(obs, act, lengths)
     ac, ab, af = variant_coefficients(variant)
@@ -115,7 +116,8 @@ def _reference_tree(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return ii[tree], jj[tree], w[tree]
 
 
-def reference_tree(obs, act, lengths, variant: str = "cbf") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def reference_tree(obs: ArrayLike, act: ArrayLike, lengths: ArrayLike, variant: str = "cbf") -> tuple[np.ndarray,
+                   np.ndarray, np.ndarray]:
     """Reference maximum spanning tree: (i, j, w) of its N-1 edges in Kruskal (tie-break) order."""
     return _reference_tree(similarity_matrix(obs, act, lengths, variant))
 
@@ -136,7 +138,8 @@ def _reference_cluster(obs, act, lengths, k: int, variant: str) -> np.ndarray:
     return cut_tree(obs.size, ti, tj, k)
 
 
-def cluster(obs, act, lengths, k: int, variant: str = "cbf", method: str = "fast") -> np.ndarray:
+def cluster(obs: ArrayLike, act: ArrayLike, lengths: ArrayLike, k: int, variant: str = "cbf",
+            method: str = "fast") -> np.ndarray:
     """SMTC state labels, int64 (N,), values 0..min(K, N)-1 numbered by first appearance.
 
     obs (N,) observation indices, act (N,) action indices (-1 = none), lengths (E,) episode lengths.
@@ -152,7 +155,8 @@ def cluster(obs, act, lengths, k: int, variant: str = "cbf", method: str = "fast
     raise ValueError(f"method must be 'fast' or 'reference', got {method!r}")
 
 
-def spanning_tree_weights(obs, act, lengths, variant: str = "cbf", method: str = "fast") -> np.ndarray:
+def spanning_tree_weights(obs: ArrayLike, act: ArrayLike, lengths: ArrayLike, variant: str = "cbf",
+                          method: str = "fast") -> np.ndarray:
     """The N-1 maximum-spanning-tree edge weights of M, sorted in decreasing order (int64)."""
     obs, act, lengths, _ = trace_arrays(obs, act, lengths)
     variant_coefficients(variant)

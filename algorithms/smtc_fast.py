@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 
 from statemerge.algorithms._common import find_root as _find
 from statemerge.algorithms._common import relabel_first_appearance, trace_arrays
@@ -444,7 +445,8 @@ def _candidate_arrays(obs, act, lengths, variant: str, timings: dict | None = No
     return out_u, out_v, offs
 
 
-def candidate_edges(obs, act, lengths, variant: str = "cbf") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def candidate_edges(obs: ArrayLike, act: ArrayLike, lengths: ArrayLike, variant: str = "cbf") -> tuple[np.ndarray,
+                    np.ndarray, np.ndarray]:
     """Candidate edges (u, v, w) with u < v, grouped by increasing weight w (w >= 1).
 
     Every edge of the reference maximum spanning tree with w >= 1 is among them (with its true weight).
@@ -524,7 +526,8 @@ def _roots(parent):  # pragma: no cover - numba
     return out
 
 
-def fast_cluster(obs, act, lengths, k: int, variant: str = "cbf", timings: dict | None = None) -> np.ndarray:
+def fast_cluster(obs: ArrayLike, act: ArrayLike, lengths: ArrayLike, k: int, variant: str = "cbf",
+                 timings: dict | None = None) -> np.ndarray:
     """SMTC labels (N,) equal to ``smtc.cluster(..., method="reference")``.
 
     ``timings``, if given, receives the seconds spent per phase (for the benchmark's profile).
@@ -551,7 +554,7 @@ def fast_cluster(obs, act, lengths, k: int, variant: str = "cbf", timings: dict 
     return out
 
 
-def fast_tree_weights(obs, act, lengths, variant: str = "cbf") -> np.ndarray:
+def fast_tree_weights(obs: ArrayLike, act: ArrayLike, lengths: ArrayLike, variant: str = "cbf") -> np.ndarray:
     """The N-1 spanning-tree weights, sorted decreasing, equal to the reference's."""
     obs, act, lengths, _ = trace_arrays(obs, act, lengths)
     n = obs.size

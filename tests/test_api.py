@@ -104,3 +104,39 @@ def test_lazy_exports_do_not_import_everything() -> None:
             "statemerge.SMTC; print('statemerge.algorithms.smtc' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["0", "True"]
+
+
+def _unannotated(fn) -> list[str]:
+    import inspect
+
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):
+        return []
+    missing = [p.name for p in sig.parameters.values()
+               if p.name not in ("self", "cls") and p.annotation is inspect.Parameter.empty]
+    if sig.return_annotation is inspect.Signature.empty and fn.__name__ != "__init__":
+        missing.append("return")
+    return missing
+
+
+def test_public_api_is_fully_annotated() -> None:
+    """Every public function and method of statemerge.algorithms (the names in each module's __all__) is fully
+    annotated; mypy then checks the annotations (make lint)."""
+    import inspect
+
+    bad = []
+    for mod in pkgutil.iter_modules(alg.__path__):
+        if mod.name.startswith("_"):
+            continue
+        m = importlib.import_module(f"statemerge.algorithms.{mod.name}")
+        for name in getattr(m, "__all__", []):
+            obj = getattr(m, name)
+            if inspect.isfunction(obj) and not hasattr(obj, "py_func"):
+                bad += [f"{mod.name}.{name}: {x}" for x in _unannotated(obj)]
+            elif inspect.isclass(obj) and obj.__module__ == m.__name__:
+                for attr, fn in vars(obj).items():
+                    if inspect.isfunction(fn) and fn.__module__ == m.__name__ and (
+                            not attr.startswith("_") or attr == "__init__"):
+                        bad += [f"{mod.name}.{name}.{attr}: {x}" for x in _unannotated(fn)]
+    assert not bad, "missing annotations:\n" + "\n".join(bad)
