@@ -144,3 +144,8 @@ def test_layer_contract_passes_and_can_fail(tmp_path: Path) -> None:
     bad.write_text("def f():\n    from statemerge.stages import smtc\n")
     p = _lint_imports(tmp_path)
     assert p.returncode == 1 and "statemerge.pipeline.bad -> statemerge.stages" in p.stdout, p.stdout
+    bad.unlink()
+    stage = tmp_path / "statemerge" / "stages" / "bfmm.py"
+    stage.write_text(stage.read_text() + "\nfrom statemerge.stages.smtc import smtc_stage  # noqa\n")
+    p = _lint_imports(tmp_path)
+    assert p.returncode == 1 and "statemerge.stages.bfmm -> statemerge.stages.smtc" in p.stdout, p.stdout
