@@ -31,14 +31,14 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 
-from statemerge.algorithms._validation import Interval, Options
+from statemerge.algorithms._validation import Interval, InvalidParameterError, Options
 from statemerge.algorithms.base import Estimator
 from statemerge.algorithms.counting import estimate_by_counting
 from statemerge.algorithms.pomdp import POMDP, to_table
 from statemerge.algorithms.trace import Trace, TraceError
 from statemerge.pipeline import InputError, Param, ParamError
 
-__all__ = ["TraceRows", "read_trace", "state_labels", "model_table", "counted_model", "history_frame",
+__all__ = ["TraceRows", "read_trace", "fit", "state_labels", "model_table", "counted_model", "history_frame",
            "align_states", "example_trace", "params_of", "estimator_kwargs", "SMOOTHING", "GAUSSIAN_COLUMNS",
            "gaussian_columns", "likelihood_outputs"]
 
@@ -132,6 +132,25 @@ def read_trace(table: Any, *, columns: Sequence[str] | None = None, what: str = 
                              f"{str(exc).removeprefix('trace: ')}") from None
         raise InputError(f"{what}: {str(exc).removeprefix('trace: ')}") from None
     return TraceRows(trace=tr, episode=episode, step=step)
+
+
+def fit(est: Any, rows: TraceRows, *args: Any, stage: str, rename: Mapping[str, str] | None = None) -> Any:
+    """``est.fit(rows.trace, *args)``, with the library's errors turned into the stage's one-line exit-2 errors.
+
+    A parameter the data cannot support (more states than steps, say) or a bad value surfaces as
+    ``stage 'NAME': ...`` naming the stage's own param (``rename`` maps estimator names to stage names) and,
+    for a bad step, its episode and step.
+    """
+    try:
+        return est.fit(rows.trace, *args)
+    except (TraceError, InvalidParameterError) as exc:
+        msg = str(exc)
+        for a, b in (rename or {}).items():
+            msg = msg.replace(f"parameter '{a}'", f"parameter '{b}'")
+        if isinstance(exc, TraceError) and exc.index is not None and exc.problem:
+            msg = f"{exc.problem} at {rows.where(exc.index)} ({exc.rule})"
+        err = ParamError if isinstance(exc, InvalidParameterError) else InputError
+        raise err(f"stage '{stage}': {msg}") from None
 
 
 def state_labels(rows: TraceRows, states: np.ndarray) -> pl.DataFrame:

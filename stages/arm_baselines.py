@@ -50,7 +50,7 @@ def _check_seeds(v: list) -> None:
     kind="evaluation",
     params=[
         *sim_params(),
-        Param("revolutions", int, default=1000, ge=1, doc="revolutions per run (thesis: 1000)"),
+        Param("revolutions", int, default=1000, ge=1, le=100_000, doc="revolutions per run (thesis: 1000)"),
         Param("seeds", list, default=[101, 102, 103, 104, 105], check=_check_seeds,
               doc="one arm per seed; the same seeds as arm_eval"),
         Param("open_loop_mm", list, default=[0, 10, 20, 30, 40, 50, 60, 70], check=_check_numbers,

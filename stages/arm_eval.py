@@ -74,7 +74,7 @@ def spec_from_table(spec: pl.DataFrame) -> FeatureSpec:
             "spec": Input(FEATURE_SPEC)},
     params=[
         *sim_params(),
-        Param("revolutions", int, default=1000, ge=1, doc="revolutions per run (thesis: 1000)"),
+        Param("revolutions", int, default=1000, ge=1, le=100_000, doc="revolutions per run (thesis: 1000)"),
         Param("seeds", list, default=[101, 102, 103, 104, 105], check=_check_seeds,
               doc="one arm per seed (noise, jitter, delays); the same seeds as the baselines"),
         Param("alphas", list, default=[], doc="planned alphas to run (empty: every alpha of the policy table)"),

@@ -121,7 +121,7 @@ def run_arm(labels: list[str], *, seed: int, arm: ArmParams, camera: CameraParam
     name="arm_sim",
     kind="source",
     params=[
-        Param("revolutions", int, default=1000, ge=1, doc="revolutions logged (one control step each)"),
+        Param("revolutions", int, default=1000, ge=1, le=100_000, doc="revolutions logged (one control step each)"),
         Param("schedule", str, default="a^4 b^k a^k b^10",
               doc="exploration pattern, one pass per k in k_range, repeated and cut at `revolutions`"),
         Param("k_range", list, default=[1, 10], doc="[k_first, k_last] of the pattern's k"),

@@ -24,6 +24,7 @@ from statemerge.stages._shared import (
     GAUSSIAN_COLUMNS,
     estimator_kwargs,
     example_trace,
+    fit,
     gaussian_columns,
     likelihood_outputs,
     params_of,
@@ -43,5 +44,6 @@ def baum_welch_stage(trace: pl.DataFrame, **params: Any) -> dict[str, Any]:
     """Baum-Welch (EM) for an action-conditioned POMDP with k states, n seeded random restarts."""
     columns = gaussian_columns("baum_welch", params)
     rows = read_trace(trace, columns=columns)
-    est = BaumWelch(**estimator_kwargs(params, rename=RENAME, drop=("columns",))).fit(rows.trace)
+    est = fit(BaumWelch(**estimator_kwargs(params, rename=RENAME, drop=("columns",))), rows, stage="baum_welch",
+              rename=RENAME)
     return likelihood_outputs(rows, est, columns)

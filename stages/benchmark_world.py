@@ -39,7 +39,7 @@ def trace_tables(world: str, steps: int, seed: int, restart: str, period_ms: int
     kind="source",
     params=[
         Param("world", str, default="easy4_na", choices=WORLD_NAMES, doc="benchmark world (thesis 5.3)"),
-        Param("steps", int, default=200, ge=1, doc="steps logged (thesis: 200)"),
+        Param("steps", int, default=200, ge=1, le=1_000_000, doc="steps logged (thesis: 200)"),
         Param("seed", int, default=0, ge=0),
         Param("restart", str, default="nongoal", choices=("nongoal", "uniform"),
               doc="where an episode starts after the goal: a uniformly random non-goal state, or any state"),

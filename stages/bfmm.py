@@ -14,7 +14,15 @@ from statemerge.algorithms.bfmm import BFMM
 from statemerge.pipeline import Input, Table, stage
 from statemerge.schemas.model import MODEL, STATE_LABELS
 from statemerge.schemas.trace import TRACE
-from statemerge.stages._shared import estimator_kwargs, example_trace, model_table, params_of, read_trace, state_labels
+from statemerge.stages._shared import (
+    estimator_kwargs,
+    example_trace,
+    fit,
+    model_table,
+    params_of,
+    read_trace,
+    state_labels,
+)
 
 RENAME = {"n_states": "k"}
 
@@ -30,5 +38,5 @@ RENAME = {"n_states": "k"}
 def bfmm_stage(trace: pl.DataFrame, **params: Any) -> dict[str, Any]:
     """BFMM: greedily merge the pair of states that lowers the Viterbi log-likelihood least, then count."""
     rows = read_trace(trace)
-    est = BFMM(**estimator_kwargs(params, rename=RENAME)).fit(rows.trace)
+    est = fit(BFMM(**estimator_kwargs(params, rename=RENAME)), rows, stage="bfmm", rename=RENAME)
     return {"labels": state_labels(rows, est.labels_), "model": model_table(est.model_)}

@@ -22,7 +22,7 @@ from statemerge.schemas.trace import TRUTH
     name="chapter4_gaussian_world",
     kind="source",
     params=[
-        Param("steps", int, default=50, ge=2, doc="cases logged (thesis: 50)"),
+        Param("steps", int, default=50, ge=2, le=1_000_000, doc="cases logged (thesis: 50)"),
         Param("success", float, default=0.9, ge=0.0, le=1.0, doc="probability that an action succeeds (thesis: 0.9)"),
         Param("variance", float, default=1.0, gt=0.0, doc="variance of x1 and x2 in both states (thesis: 1)"),
         Param("seed", int, default=0, ge=0),

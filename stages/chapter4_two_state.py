@@ -24,7 +24,7 @@ from statemerge.schemas.trace import TRUTH
     params=[
         Param("world", str, default="hmm", choices=TWO_STATE_WORLDS,
               doc="hmm: the state alternates; pomdp: a1 keeps the state, a2 switches it (thesis 4.3)"),
-        Param("steps", int, default=500, ge=2, doc="steps logged (thesis: 500 cases)"),
+        Param("steps", int, default=500, ge=2, le=1_000_000, doc="steps logged (thesis: 500 cases)"),
         Param("trans_noise", float, default=0.01, ge=0.0, le=1.0,
               doc="probability that a transition goes the other way than intended (thesis: 0.01)"),
         Param("obs_noise", float, default=0.01, ge=0.0, le=1.0,

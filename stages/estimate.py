@@ -13,7 +13,7 @@ from statemerge.algorithms.counting import Counting
 from statemerge.pipeline import Input, Table, stage
 from statemerge.schemas.model import MODEL, STATE_LABELS
 from statemerge.schemas.trace import TRACE
-from statemerge.stages._shared import align_states, example_trace, model_table, params_of, read_trace
+from statemerge.stages._shared import align_states, example_trace, fit, model_table, params_of, read_trace
 
 RENAME = {"n_states": "k"}
 
@@ -36,5 +36,5 @@ def estimate_stage(trace: pl.DataFrame, labels: pl.DataFrame, *, k: int | None, 
     """Count T per action, E and pi from state labels (unseen state-action rows stay empty)."""
     rows = read_trace(trace)
     states = align_states(rows, labels, "state", "labels")
-    est = Counting(k, smoothing=smoothing).fit(rows.trace, states)
+    est = fit(Counting(k, smoothing=smoothing), rows, states, stage="estimate", rename=RENAME)
     return {"model": model_table(est.model_)}

@@ -14,7 +14,7 @@ from statemerge.algorithms.baselines import IOAlergia
 from statemerge.pipeline import Input, Table, stage
 from statemerge.schemas.model import MODEL, STATE_LABELS
 from statemerge.schemas.trace import TRACE
-from statemerge.stages._shared import example_trace, model_table, params_of, read_trace, state_labels
+from statemerge.stages._shared import example_trace, fit, model_table, params_of, read_trace, state_labels
 
 
 @stage(
@@ -28,5 +28,5 @@ from statemerge.stages._shared import example_trace, model_table, params_of, rea
 def ioalergia_stage(trace: pl.DataFrame, **params: Any) -> dict[str, Any]:
     """IOAlergia (AALpy) merges the prefix tree of the trace's episodes into an MDP; one state per MDP state."""
     rows = read_trace(trace)
-    est = IOAlergia(**params).fit(rows.trace)
+    est = fit(IOAlergia(**params), rows, stage="ioalergia")
     return {"labels": state_labels(rows, est.labels_), "model": model_table(est.model_)}

@@ -34,7 +34,7 @@ from statemerge.schemas.trace import TRUTH
     name="nomad_sim",
     kind="source",
     params=[*WORLD_PARAMS,
-            Param("steps", int, default=200, ge=1, doc="random-action steps (200 in 5.4, 500 in 4.4.1)"),
+            Param("steps", int, default=200, ge=1, le=200_000, doc="random-action steps (200 in 5.4, 500 in 4.4.1)"),
             Param("seed", int, default=0, ge=0, doc="seed of the simulator's noise and of the action choices"),
             *ROBOT_PARAMS],
     outputs={"log": Mcap(), "truth": Table(TRUTH)},

@@ -15,7 +15,7 @@ from statemerge.algorithms.counting import Counting
 from statemerge.pipeline import Input, Table, stage
 from statemerge.schemas.model import MODEL
 from statemerge.schemas.trace import TRACE, TRUTH
-from statemerge.stages._shared import align_states, example_trace, model_table, params_of, read_trace
+from statemerge.stages._shared import align_states, example_trace, fit, model_table, params_of, read_trace
 
 RENAME = {"n_states": "k"}
 
@@ -39,5 +39,5 @@ def oracle_stage(trace: pl.DataFrame, truth: pl.DataFrame, *, k: int | None, smo
     """Counting on the true state labels from the truth table (evaluation only)."""
     rows = read_trace(trace)
     states = align_states(rows, truth, "state", "truth")
-    est = Counting(k, smoothing=smoothing).fit(rows.trace, states)
+    est = fit(Counting(k, smoothing=smoothing), rows, states, stage="oracle", rename=RENAME)
     return {"model": model_table(est.model_)}

@@ -14,7 +14,7 @@ from statemerge.algorithms.baselines import PerceptAsState
 from statemerge.pipeline import Input, Table, stage
 from statemerge.schemas.model import MODEL, STATE_LABELS
 from statemerge.schemas.trace import TRACE
-from statemerge.stages._shared import example_trace, model_table, params_of, read_trace, state_labels
+from statemerge.stages._shared import example_trace, fit, model_table, params_of, read_trace, state_labels
 
 
 @stage(
@@ -28,5 +28,5 @@ from statemerge.stages._shared import example_trace, model_table, params_of, rea
 def percept_as_state_stage(trace: pl.DataFrame, **params: Any) -> dict[str, Any]:
     """State = percept; T, E and pi counted from the trace."""
     rows = read_trace(trace)
-    est = PerceptAsState(**params).fit(rows.trace)
+    est = fit(PerceptAsState(**params), rows, stage="percept_as_state")
     return {"labels": state_labels(rows, est.labels_), "model": model_table(est.model_)}

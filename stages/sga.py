@@ -18,6 +18,7 @@ from statemerge.stages._shared import (
     GAUSSIAN_COLUMNS,
     estimator_kwargs,
     example_trace,
+    fit,
     gaussian_columns,
     likelihood_outputs,
     params_of,
@@ -39,5 +40,5 @@ def sga_stage(trace: pl.DataFrame, **params: Any) -> dict[str, Any]:
     """Steepest gradient ascent in log-likelihood with k states, projected onto the simplex."""
     columns = gaussian_columns("sga", params)
     rows = read_trace(trace, columns=columns)
-    est = SGA(**estimator_kwargs(params, rename=RENAME, drop=("columns",))).fit(rows.trace)
+    est = fit(SGA(**estimator_kwargs(params, rename=RENAME, drop=("columns",))), rows, stage="sga", rename=RENAME)
     return likelihood_outputs(rows, est, columns)

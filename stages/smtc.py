@@ -15,7 +15,15 @@ from statemerge.algorithms.smtc import SMTC
 from statemerge.pipeline import Input, Table, stage
 from statemerge.schemas.model import MODEL, STATE_LABELS
 from statemerge.schemas.trace import TRACE
-from statemerge.stages._shared import estimator_kwargs, example_trace, model_table, params_of, read_trace, state_labels
+from statemerge.stages._shared import (
+    estimator_kwargs,
+    example_trace,
+    fit,
+    model_table,
+    params_of,
+    read_trace,
+    state_labels,
+)
 
 RENAME = {"n_states": "k"}
 
@@ -31,5 +39,5 @@ RENAME = {"n_states": "k"}
 def smtc_stage(trace: pl.DataFrame, **params: Any) -> dict[str, Any]:
     """SMTC: cluster the steps by trajectory similarity (max spanning tree, K-1 cuts), then count."""
     rows = read_trace(trace)
-    est = SMTC(**estimator_kwargs(params, rename=RENAME)).fit(rows.trace)
+    est = fit(SMTC(**estimator_kwargs(params, rename=RENAME)), rows, stage="smtc", rename=RENAME)
     return {"labels": state_labels(rows, est.labels_), "model": model_table(est.model_)}

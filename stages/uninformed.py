@@ -15,7 +15,7 @@ from statemerge.algorithms.baselines import Uninformed
 from statemerge.pipeline import Input, Table, stage
 from statemerge.schemas.model import MODEL
 from statemerge.schemas.trace import TRACE
-from statemerge.stages._shared import estimator_kwargs, example_trace, model_table, params_of, read_trace
+from statemerge.stages._shared import estimator_kwargs, example_trace, fit, model_table, params_of, read_trace
 
 RENAME = {"n_states": "k"}
 
@@ -31,5 +31,5 @@ RENAME = {"n_states": "k"}
 def uninformed_stage(trace: pl.DataFrame, **params: Any) -> dict[str, Any]:
     """Uniform T, E and pi over k states (the trace gives only the labels)."""
     rows = read_trace(trace)
-    est = Uninformed(**estimator_kwargs(params, rename=RENAME)).fit(rows.trace)
+    est = fit(Uninformed(**estimator_kwargs(params, rename=RENAME)), rows, stage="uninformed", rename=RENAME)
     return {"model": model_table(est.model_)}

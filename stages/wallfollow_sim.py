@@ -94,7 +94,7 @@ def wallfollow_log(res, robot: RobotParams, seed: int) -> bytes:
               doc='world polygons {name = {vertices = [[x, y], ...] (m), field_seed}}, '
                   'usually "@worlds.wallfollow"'),
         Param("speed", str, default="v9", choices=tuple(SPEEDS), doc="Table 6.1 column: v9 (290 ms) or v13 (100 ms)"),
-        Param("steps", int, default=2000, ge=2, doc="control steps simulated"),
+        Param("steps", int, default=2000, ge=2, le=2_000_000, doc="control steps simulated"),
         Param("seed", int, default=0, ge=0, doc="noise seed of the run (the world's field has its own seed)"),
         Param("start_arc_m", float, default=0.0, ge=0.0, doc="start position along the traced contour, m"),
         Param("d_w_cm", float, default=15.0, gt=0.0, doc="D_w, desired distance to the wall (cm)"),

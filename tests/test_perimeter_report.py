@@ -29,4 +29,4 @@ def test_summary_columns_and_quartiles():
     assert f"{med:.0f} [{q1:.0f}, {q3:.0f}] (1 none)" in md
     assert "| office5_v9 | vonmises | b | 100 | 5 |" in md
     # median steps after t_loc: seeds 0..3 -> 0, 0.5, 1, 1.5 are all <= 2; seed 4 never localized
-    assert md.rstrip().endswith("| 0.80 | 1.00 |")
+    assert md.split("## Departures")[0].rstrip().endswith("| 0.80 | 1.00 |")

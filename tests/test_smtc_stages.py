@@ -90,3 +90,21 @@ def test_oracle_counts_true_states():
     assert np.allclose(m.T[1], np.roll(np.eye(4), 1, axis=1))
     with pytest.raises(InputError, match="truth"):
         oracle_stage.func(df, truth.head(10), k=None, smoothing=0.0)
+
+
+def test_params_checked_against_the_data_are_one_line_input_errors() -> None:
+    """k larger than the trace (issue 9: smtc.k=100000 on a 600-step trace ended in MemoryError) is an
+    InputError naming the stage and its own param, for every learner stage; a huge steps is a param error."""
+    from statemerge.pipeline import ParamError
+    from statemerge.stages.baum_welch import baum_welch_stage
+    from statemerge.stages.benchmark_world import benchmark_world
+    from statemerge.stages.sga import sga_stage
+
+    df, _, _ = ring_trace()
+    for sd, params in ((smtc_stage, {"k": 100_000}), (bfmm_stage, {"k": 100_000}),
+                       (baum_welch_stage, {"k": 100_000, "n_restarts": 1}), (sga_stage, {"k": 100_000})):
+        with pytest.raises(InputError, match=rf"^stage '{sd.name}': \w+: parameter 'k' = 100000 "
+                                             r"exceeds the number of steps in the trace \(120\)"):
+            sd.func(df, **sd.validate_params(params))
+    with pytest.raises(ParamError, match="parameter 'steps' must be int >= 1 <= 1000000, got 1000000000000"):
+        benchmark_world.validate_params({"steps": 10**12})
