@@ -1,8 +1,16 @@
 """Shared fixtures: a toy project in a temp dir, and a CLI runner."""
+# ruff: noqa: E402 - the thread variables must be set before numpy and numba are imported
 
 from __future__ import annotations
 
 import os
+
+# One numeric thread per test process, as the CLI pins it (statemerge/__main__.py) before numpy and numba
+# load. numba's thread pool cannot change size once launched and numba re-reads the environment at every
+# compilation, so the value must be fixed from the start: the local executor sets it later (setdefault),
+# and a test that restores os.environ would drop that and make the next compilation fail.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 import shutil
 import subprocess
 import sys
