@@ -20,7 +20,7 @@ from statemerge.pipeline.errors import ConfigError, StageFailed, StatemergeError
 from statemerge.pipeline.execute import load_registry
 from statemerge.pipeline.runner import EXECUTORS, InstanceResult, run_plan
 from statemerge.pipeline.stage import REGISTRY, Table
-from statemerge.pipeline.store import STORE_ENV, Artifact, ArtifactStore
+from statemerge.pipeline.store import STORE_ENV, Artifact, Store, is_url, open_store
 
 __all__ = ["main", "cli"]
 
@@ -38,15 +38,16 @@ class Ctx:
         return self._cfg
 
     @property
-    def store(self) -> ArtifactStore:
+    def store(self) -> Store:
         if self.store_path:
-            return ArtifactStore(self.store_path)
+            return open_store(self.store_path)
         if os.environ.get(STORE_ENV):
-            return ArtifactStore(os.environ[STORE_ENV])
+            return open_store(os.environ[STORE_ENV])
         try:
-            return ArtifactStore(self.cfg.store)
+            raw = self.cfg.data.get("pipeline", {}).get("store", "")
+            return open_store(raw if is_url(str(raw)) else self.cfg.store)
         except ConfigError:
-            return ArtifactStore("artifacts")
+            return open_store("artifacts")
 
 
 def _echo_json(obj: Any) -> None:
@@ -57,7 +58,8 @@ def _echo_json(obj: Any) -> None:
 @click.option("--config", "config", type=click.Path(dir_okay=False), default=None,
               help="Experiment config (default: ./pipeline.toml or $STATEMERGE_CONFIG).")
 @click.option("--store", "store", type=click.Path(file_okay=False), default=None,
-              help=f"Artifact store directory (default: from the config, ./artifacts, or ${STORE_ENV}).")
+              help=f"Artifact store: a directory, file:// or s3://bucket/prefix URL "
+                   f"(default: from the config, ./artifacts, or ${STORE_ENV}).")
 @click.option("--debug", is_flag=True, help="Show tracebacks.")
 @click.pass_context
 def cli(ctx: click.Context, config: str | None, store: str | None, debug: bool) -> None:
@@ -100,14 +102,20 @@ def _parse_coords(node: str) -> tuple[str, dict[str, str]]:
 @click.option("--set", "overrides", multiple=True, metavar="NODE.PARAM=VALUE",
               help="Override a parameter (repeatable); NODE 'axes' overrides a sweep axis.")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=None, help="Parallel workers (default: cores).")
-@click.option("--executor", type=click.Choice(sorted(EXECUTORS)), default="local", show_default=True)
+@click.option("--executor", type=click.Choice(sorted(EXECUTORS)), default="local", show_default=True,
+              help="local: a process pool; serial: in this process; dask: a dask.distributed cluster.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Dask scheduler address (tcp://host:8786); implies --executor dask. "
+                   "Without it, --executor dask starts a LocalCluster sized to this machine.")
 @click.option("--force", multiple=True, metavar="NODE", help="Recompute this node's instances even if cached.")
 @click.option("--json", "as_json", is_flag=True, help="Print a machine-readable result.")
 @click.option("-q", "--quiet", is_flag=True, help="Print only the final summary line.")
 @click.pass_obj
 def run(obj: Ctx, target: str, overrides: tuple[str, ...], jobs: int | None, executor: str,
-        force: tuple[str, ...], as_json: bool, quiet: bool) -> None:
+        scheduler: str | None, force: tuple[str, ...], as_json: bool, quiet: bool) -> None:
     """Run EXPERIMENT, or EXPERIMENT:NODE (and what it needs)."""
+    if scheduler:
+        executor = "dask"
     cfg = obj.cfg
     plan, targets = _targets(cfg, target, overrides)
     store = obj.store
@@ -116,7 +124,8 @@ def run(obj: Ctx, target: str, overrides: tuple[str, ...], jobs: int | None, exe
 
     with Progress(enabled=not (quiet or as_json)) as prog:
         result = run_plan(plan, store, targets, registry=cfg.registry, sys_path=[str(cfg.root)],
-                          executor=executor, jobs=jobs or cfg.jobs, on_event=prog.event, force=force)
+                          executor=executor, jobs=jobs or cfg.jobs, on_event=prog.event, force=force,
+                          executor_options={"scheduler": scheduler} if executor == "dask" else None)
     if as_json:
         _echo_json({
             "experiment": plan.experiment, "target": target, "wall_s": round(result.wall_s, 3),
@@ -128,7 +137,7 @@ def run(obj: Ctx, target: str, overrides: tuple[str, ...], jobs: int | None, exe
                f"{result.count('reused')} reused by another run, in {result.wall_s:.2f}s  (store {store.root})")
 
 
-def _result_json(r: InstanceResult, store: ArtifactStore) -> dict[str, Any]:
+def _result_json(r: InstanceResult, store: Store) -> dict[str, Any]:
     art = store.get(r.instance.stage.name, r.instance.key)
     files = {} if art is None else {o: str(art.path / f["name"]) for o, f in art.manifest["files"].items()}
     return {"node": r.instance.node, "label": r.instance.label, "stage": r.instance.stage.name,
@@ -197,7 +206,7 @@ def _resolve_ref(obj: Ctx, ref: str) -> list[Artifact]:
 _LINEAGE_ITEMS = 3
 
 
-def _lineage(store: ArtifactStore, art: Artifact, depth: int = 0, seen: set[str] | None = None) -> list[str]:
+def _lineage(store: Store, art: Artifact, depth: int = 0, seen: set[str] | None = None) -> list[str]:
     seen = seen if seen is not None else set()
     lines = []
     for slot, ref in sorted(art.manifest.get("inputs", {}).items()):
@@ -251,9 +260,9 @@ def show(obj: Ctx, ref: str, n_rows: int, as_json: bool) -> None:
         schemas = _table_outputs(art)
         tables = {}
         for out, f in art.manifest["files"].items():
-            path = art.path / f["name"]
-            if path.suffix != ".parquet":
+            if not str(f["name"]).endswith(".parquet"):
                 continue
+            path = art.file(out)
             table = pq.read_table(path)
             entry: dict[str, Any] = {
                 "path": str(path), "rows": table.num_rows,
@@ -300,6 +309,47 @@ def show(obj: Ctx, ref: str, n_rows: int, as_json: bool) -> None:
             with pl.Config(tbl_rows=n_rows, tbl_cols=12, fmt_str_lengths=40):
                 head = pl.from_arrow(heads[(m["key"], out)])
                 click.echo("  " + str(head).replace("\n", "\n  "))
+
+
+# ---------------------------------------------------------------- verify
+
+@cli.command()
+@click.argument("ref", required=False)
+@click.option("--remove", is_flag=True, help="Delete the corrupt artifacts, so the next run recomputes them.")
+@click.option("--json", "as_json", is_flag=True)
+@click.pass_obj
+def verify(obj: Ctx, ref: str | None, remove: bool, as_json: bool) -> None:
+    """Re-hash artifacts and name any whose files changed (REF: key prefix, EXPERIMENT or EXPERIMENT:NODE).
+
+    Exit status 0 if every artifact checked is intact, 1 if any is corrupt.
+    """
+    store = obj.store
+    if ref is None:
+        arts = list(store.iter_artifacts(broken=True))
+    elif re.fullmatch(r"[0-9a-f]{4,64}", ref):
+        arts = [a for a in store.iter_artifacts(broken=True) if a.key.startswith(ref)]
+        if not arts:
+            raise UsageError(f"no artifact with key prefix '{ref}' in {store.url}")
+    else:
+        _, insts = _targets(obj.cfg, ref, ())
+        arts = [a for a in (store.raw(i.stage.name, i.key) for i in insts) if a is not None]
+    bad = []
+    for art in arts:
+        problems = store.verify(art)
+        if problems:
+            bad.append({"stage": art.stage, "key": art.key, "label": art.manifest.get("label"),
+                        "path": str(art.path), "problems": problems})
+            if remove:
+                store.remove(art)
+    if as_json:
+        _echo_json({"checked": len(arts), "corrupt": bad, "removed": remove})
+    else:
+        for b in bad:
+            click.echo(f"corrupt {b['stage']} {b['key'][:12]} {b['label']}: {'; '.join(b['problems'])}"
+                       f"{' (removed)' if remove else ''}")
+        click.echo(f"{len(arts)} artifacts verified, {len(bad)} corrupt in {store.url}")
+    if bad:
+        sys.exit(1)
 
 
 # ---------------------------------------------------------------- dag / gc / sources / stages
