@@ -292,6 +292,8 @@ class ObjectStore:
             manifest = {**manifest, "key": key, "stage": stage, "files": finfo, "publish_id": token}
             mbytes = json.dumps(manifest, indent=1, sort_keys=True, default=str).encode()
             mpath = self._p(stage, key, MANIFEST)
+            if local.write_hook is not None:
+                local.write_hook(mpath, mbytes)
             for _ in range(20):
                 try:
                     etag = self.fs.info(mpath).get("ETag")

@@ -162,21 +162,31 @@ write_hook: Callable[[str, bytes], None] | None = None
 
 
 def _fault_from_env() -> None:
-    """``STATEMERGE_FAULT=enospc:N`` (or ``eio:N``): the N-th file write fails (reliability suite)."""
+    """Fault injection for the reliability suites, from ``STATEMERGE_FAULT=KIND:N``.
+
+    KIND ``enospc``, ``eio`` or ``edquot``: every file write from the N-th on fails with that
+    error (a full disk, an I/O error, a quota); ``stall``: the N-th write blocks for an hour
+    (a process to kill mid-publish). Counts are per process.
+    """
     spec = os.environ.get("STATEMERGE_FAULT")
     if not spec:
         return
     kind, _, n = spec.partition(":")
     code = {"enospc": errno.ENOSPC, "eio": errno.EIO, "edquot": errno.EDQUOT}.get(kind)
-    if code is None:
+    if code is None and kind != "stall":
         return
     count = [0]
     limit = int(n or 1)
 
     def hook(path: str, data: bytes) -> None:
         count[0] += 1
-        if count[0] >= limit:
-            raise OSError(code, os.strerror(code), path)
+        if count[0] < limit:
+            return
+        if code is None:
+            if count[0] == limit:
+                time.sleep(3600)
+            return
+        raise OSError(code, os.strerror(code), path)
 
     global write_hook
     write_hook = hook
