@@ -30,6 +30,13 @@ lint: install
 bench: install
 	$(BIN)/python -m bench.run_all
 
+# store/runner reliability suites (issue 9): crash, concurrency, resource -> bench/reliability/out/*.json
+.PHONY: reliability
+reliability: install
+	$(BIN)/python -m bench.reliability.crash
+	$(BIN)/python -m bench.reliability.concurrency
+	$(BIN)/python -m bench.reliability.resource
+
 experiments: install
 	@echo $(EXPERIMENTS)
 
