@@ -83,7 +83,8 @@ class DaskExecutor:
                                          dashboard_address=None, silence_logs=logging.ERROR)
             self.client = Client(self._cluster)
         self.workers = workers
-        self.fixed_batch = batch
+        env_batch = os.environ.get("STATEMERGE_DASK_BATCH")  # a fixed batch size (the bench compares)
+        self.fixed_batch = batch or (int(env_batch) if env_batch and env_batch.isdigit() else None)
         self._cost: dict[str, tuple[float, int]] = {}  # stage -> (total wall s, count)
         self._live: set[Any] = set()
         self._mutex = threading.Lock()
