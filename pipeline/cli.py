@@ -333,7 +333,7 @@ def verify(obj: Ctx, ref: str | None, remove: bool, as_json: bool) -> None:
     else:
         _, insts = _targets(obj.cfg, ref, ())
         arts = [a for a in (store.raw(i.stage.name, i.key) for i in insts) if a is not None]
-    bad = []
+    bad: list[dict[str, Any]] = []
     for art in arts:
         problems = store.verify(art)
         if problems:

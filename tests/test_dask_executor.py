@@ -16,9 +16,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from moto_s3 import new_bucket, s3_server  # noqa: F401  (fixture)
 
 from conftest import PIPELINE, REPO, run_cli
-from moto_s3 import new_bucket, s3_server  # noqa: F401  (fixture)
 
 pytest.importorskip("distributed")
 

@@ -10,8 +10,9 @@ import subprocess
 import time
 from pathlib import Path
 
-from conftest import PIPELINE, run_cli
 from moto_s3 import s3_server, s3_url  # noqa: F401  (fixtures)
+
+from conftest import PIPELINE, run_cli
 from statemerge.pipeline.store import open_store
 
 

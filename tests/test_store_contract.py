@@ -18,8 +18,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-
 from moto_s3 import new_bucket, s3_server  # noqa: F401  (fixture)
+
 from statemerge.pipeline import StoreError
 from statemerge.pipeline import store as store_mod
 from statemerge.pipeline.store import CorruptArtifact, Store, open_store, read_verified

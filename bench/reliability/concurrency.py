@@ -79,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         if p.returncode != 0:
             raise RuntimeError(p.stderr[-2000:])
         ref = hashes(store)
-        rep.notes.append(f"store: pipeline run {' '.join(BASE_ARGS[1:])} ({len(ref)} files, {time.perf_counter() - t0:.1f}s)"
+        rep.notes.append(f"store: pipeline run {' '.join(BASE_ARGS[1:])} ({len(ref)} files, "
+                         f"{time.perf_counter() - t0:.1f}s)"
                          f"; per trial {READERS} readers + {FORCERS} forcers (--force ingest), started together, -j 1")
         for t in range(1, args.n + 1):
             trial(rep, store, t, ref)
