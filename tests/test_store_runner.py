@@ -177,3 +177,10 @@ def test_store_url_file_scheme(toy: Path) -> None:
     url = f"file://{toy / 'elsewhere'}"
     assert json.loads(run_cli(toy, "--store", url, "run", "toy", "--json").stdout)["ran"] == 7
     assert (toy / "elsewhere" / "toy_sum").is_dir()
+
+
+def test_importing_the_project_needs_no_dask_or_fsspec() -> None:
+    code = ("import sys, statemerge.pipeline.cli, statemerge.pipeline.objectstore, statemerge.registry; "
+            "print([m for m in ('dask', 'distributed', 'fsspec', 's3fs') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

@@ -1,12 +1,19 @@
-"""Crash safety: kill -9 the runner, and separately one pool worker, at random moments.
+"""Crash safety: kill -9 the runner, and separately a worker, at random moments.
 
-Each trial starts ``pipeline run smoke_bw_sga`` (one trial, ``-j 2``: a pool of two workers) on
-a fresh store, sends SIGKILL at a moment drawn uniformly over an uninterrupted run's wall time,
-then checks that (1) nothing the store would serve is corrupt, (2) a rerun exits 0, and (3) the
-store then holds exactly the keys and bytes of an uninterrupted run. A killed worker should not
-even need the rerun: the runner resubmits its task to a fresh pool.
+Each trial starts ``pipeline run smoke_bw_sga`` (one trial) on a fresh store, sends SIGKILL at
+a moment drawn uniformly over an uninterrupted run's wall time, then checks that (1) nothing the
+store would serve is corrupt, (2) a rerun exits 0, and (3) the store then holds exactly the keys
+and bytes of an uninterrupted run. Kinds:
 
-    python -m bench.reliability.crash            # 50 runner kills + 50 worker kills
+- ``runner``: the ``pipeline`` process (``-j 2``; its orphaned pool workers then exit);
+- ``worker``: one of the runner's two pool processes; the runner replaces the pool and
+  resubmits the lost tasks, so the run should complete by itself;
+- ``runner on S3``: the runner (``-j 1``) on an S3 store (moto's server on 127.0.0.1), so kills
+  land between a writer's file uploads and its conditional manifest put;
+- ``dask worker``: a worker of a running LocalCluster(2) (``--scheduler``); its nanny starts a
+  new one and Dask reruns the task.
+
+    python -m bench.reliability.crash            # 50 of each local kind, 20 of each S3/Dask kind
     python -m bench.reliability.crash --n 5      # fewer
 """
 
@@ -24,6 +31,7 @@ from pathlib import Path
 from bench.reliability.store_common import (
     BASE_ARGS,
     OUT,
+    MotoS3,
     Report,
     cli,
     corrupt_served,
@@ -44,15 +52,16 @@ def _reference(work: Path) -> tuple[dict, float]:
     return hashes(ref), wall
 
 
-def _check(rep: Report, kind: str, store: Path, ref: dict, first_rc: int | None, note: str) -> None:
+def _check(rep: Report, kind: str, store: Path | str, ref: dict, first_rc: int | None, note: str,
+           rerun_args: tuple[str, ...] = ("-j", "2")) -> None:
     bad = corrupt_served(store)
     if bad:
         rep.add(kind, "corrupt artifact served", {"store": str(store), "detail": bad[:5], "note": note})
         return
-    if kind == "worker" and first_rc == 0 and hashes(store) == ref:
-        rep.add(kind, "run completed by itself (task resubmitted), identical bytes")
+    if "worker" in kind and first_rc == 0 and hashes(store) == ref:
+        rep.add(kind, "run completed by itself (task rerun), identical bytes")
         return
-    p = cli(store, *BASE_ARGS, "-j", "2")
+    p = cli(store, *BASE_ARGS, *rerun_args)
     if p.returncode != 0:
         rep.add(kind, "rerun failed", {"store": str(store), "stderr": p.stderr[-500:], "note": note})
         return
@@ -85,6 +94,44 @@ def kill_runner(rep: Report, work: Path, i: int, delay: float, ref: dict) -> boo
     return True
 
 
+def kill_runner_s3(rep: Report, s3: MotoS3, delay: float, ref: dict) -> bool:
+    url = s3.bucket()
+    p = popen(url, *BASE_ARGS, "-j", "1")
+    time.sleep(delay)
+    if p.poll() is not None:
+        rep.add("runner on S3", "finished before the kill (not counted as a kill)")
+        return False
+    os.kill(p.pid, signal.SIGKILL)
+    p.communicate()
+    _check(rep, "runner on S3", url, ref, None, f"killed at {delay:.2f}s", ("-j", "1"))
+    return True
+
+
+def kill_dask_worker(rep: Report, work: Path, i: int, delay: float, ref: dict, addr: str,
+                     rng: random.Random) -> bool:
+    from distributed import Client
+
+    store = work / f"d{i}"
+    p = popen(store, *BASE_ARGS, "--scheduler", addr)
+    time.sleep(delay)
+    with Client(addr, timeout="20s") as client:
+        busy = [w for w, keys in client.processing().items() if keys]
+        if p.poll() is not None or not busy:
+            p.communicate()
+            rep.add("dask worker", "no task running at the moment drawn (not counted as a kill)")
+            return False
+        pids = client.run(os.getpid)
+        victim = pids.get(rng.choice(busy))
+        if victim:
+            os.kill(victim, signal.SIGKILL)
+    p.communicate(timeout=900)
+    _check(rep, "dask worker", store, ref, p.returncode, f"killed at {delay:.2f}s; first run exit {p.returncode}",
+           ("--scheduler", addr))
+    with Client(addr, timeout="20s") as client:  # the nanny's replacement worker is up again
+        client.wait_for_workers(2, timeout=120)
+    return True
+
+
 def kill_worker(rep: Report, work: Path, i: int, delay: float, ref: dict, rng: random.Random) -> bool:
     store = work / f"w{i}"
     p = popen(store, *BASE_ARGS, "-j", "2")
@@ -112,7 +159,8 @@ def kill_worker(rep: Report, work: Path, i: int, delay: float, ref: dict, rng: r
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.reliability.crash", description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=50, help="kills of each kind (default 50)")
+    ap.add_argument("--n", type=int, default=50, help="kills of each local kind (default 50)")
+    ap.add_argument("--n-remote", type=int, default=20, help="kills of each S3 / Dask kind (default 20)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
@@ -136,11 +184,52 @@ def main(argv: list[str] | None = None) -> int:
                 shutil.rmtree(work / f"{kind[0]}{attempts}", ignore_errors=True)
         rep.notes.append("a worker kill: SIGKILL to one of the runner's pool processes; the runner replaces the "
                          "broken pool and resubmits the lost tasks (up to 2 times)")
+        if args.n_remote:
+            remote(rep, work, args.n_remote, ref, wall, rng)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     path = rep.write(args.out)
     print(f"wrote {path}")
     return 1 if rep.failures else 0
+
+
+def remote(rep: Report, work: Path, n: int, ref: dict, wall: float, rng: random.Random) -> None:
+    import logging
+
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        rep.notes.append("S3 and Dask kinds skipped: install the test extra (dask, moto, s3fs)")
+        return
+    from statemerge.pipeline.runner import single_threaded_workers
+
+    with MotoS3() as s3:
+        t0 = time.perf_counter()
+        assert cli(s3.bucket(), *BASE_ARGS, "-j", "1").returncode == 0
+        s3_wall = time.perf_counter() - t0
+        done = attempts = 0
+        while done < n and attempts < 4 * n:
+            attempts += 1
+            done += kill_runner_s3(rep, s3, rng.uniform(0.2, s3_wall), ref)
+        rep.notes.append(f"runner on S3: uninterrupted wall {s3_wall:.1f}s (-j 1, moto server on 127.0.0.1)")
+    single_threaded_workers()
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    try:
+        addr = cluster.scheduler_address
+        t0 = time.perf_counter()
+        assert cli(work / "dask-warm", *BASE_ARGS, "--scheduler", addr).returncode == 0
+        d_wall = time.perf_counter() - t0
+        done = attempts = 0
+        while done < n and attempts < 4 * n:
+            attempts += 1
+            done += kill_dask_worker(rep, work, attempts, rng.uniform(0.5, d_wall), ref, addr, rng)
+            shutil.rmtree(work / f"d{attempts}", ignore_errors=True)
+        with Client(addr) as c:
+            rep.notes.append(f"dask worker: LocalCluster(2), uninterrupted wall {d_wall:.1f}s; "
+                             f"{len(c.scheduler_info()['workers'])} workers alive at the end")
+    finally:
+        cluster.close()
 
 
 if __name__ == "__main__":

@@ -45,22 +45,22 @@ def popen(store: Path | str, *args: str, **extra: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def hashes(root: Path) -> dict[tuple[str, str, str], str]:
-    """(stage, key, output) -> sha256 of every published artifact (from the manifests)."""
-    from statemerge.pipeline.store import ArtifactStore
+def hashes(root: Path | str) -> dict[tuple[str, str, str], str]:
+    """(stage, key, output) -> sha256 of every published artifact (from the manifests); a path or URL."""
+    from statemerge.pipeline.store import open_store
 
     out = {}
-    for art in ArtifactStore(root).iter_artifacts():
+    for art in open_store(root).iter_artifacts():
         for name, f in art.manifest["files"].items():
             out[(art.stage, art.key, name)] = f["sha256"]
     return out
 
 
-def corrupt_served(root: Path) -> list[str]:
+def corrupt_served(root: Path | str) -> list[str]:
     """Artifacts the store would serve (complete manifest, sizes right) whose bytes do not hash right."""
-    from statemerge.pipeline.store import ArtifactStore
+    from statemerge.pipeline.store import open_store
 
-    store = ArtifactStore(root)
+    store = open_store(root)
     return [f"{a.stage}/{a.key[:12]}: {p}" for a in store.iter_artifacts() for p in store.verify(a)]
 
 
@@ -127,3 +127,33 @@ class Report:
         path = out_dir / f"{self.suite}.json"
         path.write_text(json.dumps(doc, indent=1) + "\n")
         return path
+
+
+class MotoS3:
+    """A real S3 API on 127.0.0.1 (moto's server) for the S3 cases; sets the AWS variables."""
+
+    def __enter__(self) -> MotoS3:
+        import logging
+        import uuid
+
+        from moto.server import ThreadedMotoServer
+
+        logging.getLogger("werkzeug").setLevel(logging.ERROR)
+        self.server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+        self.server.start()
+        host, port = self.server.get_host_and_port()
+        self.endpoint = f"http://{host}:{port}"
+        os.environ.update(AWS_ACCESS_KEY_ID="testing", AWS_SECRET_ACCESS_KEY="testing",
+                          AWS_DEFAULT_REGION="us-east-1", AWS_ENDPOINT_URL=self.endpoint)
+        self._uuid = uuid
+        return self
+
+    def bucket(self) -> str:
+        import s3fs
+
+        name = f"rel-{self._uuid.uuid4().hex[:12]}"
+        s3fs.S3FileSystem(endpoint_url=self.endpoint, skip_instance_cache=True).mkdir(name)
+        return f"s3://{name}/store"
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.stop()
