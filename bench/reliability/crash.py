@@ -84,7 +84,7 @@ def kill_runner(rep: Report, work: Path, i: int, delay: float, ref: dict) -> boo
     p = popen(store, *BASE_ARGS, "-j", "2")
     time.sleep(delay)
     if p.poll() is not None:
-        rep.add("runner", "finished before the kill (not counted as a kill)")
+        rep.add("no kill (the moment drawn fell after the run)", "runner")
         return False
     kids = pool_workers(p.pid)
     os.kill(p.pid, signal.SIGKILL)
@@ -99,7 +99,7 @@ def kill_runner_s3(rep: Report, s3: MotoS3, delay: float, ref: dict) -> bool:
     p = popen(url, *BASE_ARGS, "-j", "1")
     time.sleep(delay)
     if p.poll() is not None:
-        rep.add("runner on S3", "finished before the kill (not counted as a kill)")
+        rep.add("no kill (the moment drawn fell after the run)", "runner on S3")
         return False
     os.kill(p.pid, signal.SIGKILL)
     p.communicate()
@@ -118,7 +118,7 @@ def kill_dask_worker(rep: Report, work: Path, i: int, delay: float, ref: dict, a
         busy = [w for w, keys in client.processing().items() if keys]
         if p.poll() is not None or not busy:
             p.communicate()
-            rep.add("dask worker", "no task running at the moment drawn (not counted as a kill)")
+            rep.add("no kill (the moment drawn fell after the run)", "dask worker")
             return False
         pids = client.run(os.getpid)
         victim = pids.get(rng.choice(busy))
@@ -146,7 +146,7 @@ def kill_worker(rep: Report, work: Path, i: int, delay: float, ref: dict, rng: r
             time.sleep(0.02)
     if victim is None:
         p.communicate()
-        rep.add("worker", "no worker alive at the moment drawn (not counted as a kill)")
+        rep.add("no kill (the moment drawn fell after the run)", "worker")
         return False
     try:
         os.kill(victim, signal.SIGKILL)
