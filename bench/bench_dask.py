@@ -35,17 +35,21 @@ from pathlib import Path
 
 from bench.harness import REPO, Section, fmt, md_table
 
-REPEATS = 5
+REPEATS = int(os.environ.get("BENCH_DASK_REPEATS", "5"))
+#: narrow the sweep to its first N trials (of 10) on a busy machine; the projection still covers all 10
+TRIALS = int(os.environ.get("BENCH_DASK_TRIALS", "10"))
 WORKERS = 2
 FULL = "benchmarks"
 QUICK = "smoke_bw_sga"
 
 
-def _run(store: Path, experiment: str, args: list[str], env_extra: dict[str, str] | None = None) -> float:
+def _run(store: Path, experiment: str, args: list[str], env_extra: dict[str, str] | None = None,
+         narrow: list[str] | None = None) -> float:
     env = {**os.environ, **(env_extra or {})}
     env.pop("STATEMERGE_STORE", None)
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, "-m", "statemerge", "--store", str(store), "run", experiment, "-q", *args],
+    p = subprocess.run([sys.executable, "-m", "statemerge", "--store", str(store), "run", experiment, "-q",
+                        *(narrow or []), *args],
                        cwd=REPO, env=env, capture_output=True, text=True, timeout=3600)
     wall = time.perf_counter() - t0
     if p.returncode != 0:
@@ -62,12 +66,12 @@ def _hashes(store: Path) -> dict:
 
 
 def _measure(work: Path, name: str, experiment: str, args: list[str], repeats: int,
-             env_extra: dict[str, str] | None = None) -> dict:
+             env_extra: dict[str, str] | None = None, narrow: list[str] | None = None) -> dict:
     walls, overheads = [], []
     hashes = None
     for r in range(repeats):
         store = work / f"{name}-{r}"
-        wall = _run(store, experiment, args, env_extra)
+        wall = _run(store, experiment, args, env_extra, narrow)
         ms = _manifests(store)
         compute = sum(float(m.get("wall_time_s", 0.0)) for m in ms)
         walls.append(wall)
@@ -79,7 +83,8 @@ def _measure(work: Path, name: str, experiment: str, args: list[str], repeats: i
             "instances": len(ms), "compute": compute, "hashes": hashes, "store": work / f"{name}-{repeats - 1}"}
 
 
-def _project(experiments: list[str], stores: list[Path], overhead_s: float, workers: int) -> tuple[float, float]:
+def _project(experiments: list[str], stores: list[Path], overhead_s: float, workers: int,
+             overrides: tuple[str, ...] = ()) -> tuple[float, float]:
     """Greedy list-scheduling makespan and critical path (s) of the experiments' DAGs."""
     from statemerge.pipeline.config import build_plan, load_config
     from statemerge.pipeline.execute import load_registry
@@ -87,11 +92,23 @@ def _project(experiments: list[str], stores: list[Path], overhead_s: float, work
     cfg = load_config(REPO / "pipeline.toml")
     load_registry(cfg.registry, [str(cfg.root)])
     cost_by_key: dict[str, float] = {}
+    by_cell: dict[tuple, list[float]] = {}  # (stage, coords but the trial) -> measured times
+    by_stage: dict[str, list[float]] = {}
     for s in stores:
         for m in _manifests(s):
-            cost_by_key[m["key"]] = float(m.get("wall_time_s", 0.0))
-    insts = [i for e in experiments for i in build_plan(cfg, e).instances]
-    cost = {id(i): cost_by_key.get(i.key, 0.0) + overhead_s for i in insts}
+            c = float(m.get("wall_time_s", 0.0))
+            cost_by_key[m["key"]] = c
+            by_cell.setdefault(_cell(m["stage"], m.get("coords", {})), []).append(c)
+            by_stage.setdefault(m["stage"], []).append(c)
+    insts = [i for e in experiments for i in build_plan(cfg, e, list(overrides)).instances]
+
+    def measured(i) -> float:  # an unmeasured trial costs the mean of its cell's measured trials
+        if i.key in cost_by_key:
+            return cost_by_key[i.key]
+        cell = by_cell.get(_cell(i.stage.name, i.coords)) or by_stage.get(i.stage.name) or [0.0]
+        return statistics.mean(cell)
+
+    cost = {id(i): measured(i) + overhead_s for i in insts}
     ups = {id(i): {id(u) for u in i.upstream()} for i in insts}
     downs: dict[int, list[int]] = {}
     for i in insts:
@@ -122,6 +139,10 @@ def _project(experiments: list[str], stores: list[Path], overhead_s: float, work
     return max(done_at.values(), default=0.0), critical
 
 
+def _cell(stage: str, coords: dict) -> tuple:
+    return (stage, json.dumps({k: v for k, v in coords.items() if k != "trial"}, sort_keys=True, default=str))
+
+
 def run(quick: bool = False) -> Section:
     from distributed import LocalCluster
 
@@ -130,6 +151,7 @@ def run(quick: bool = False) -> Section:
 
     experiment = QUICK if quick else FULL
     repeats = 2 if quick else REPEATS
+    narrow = [] if quick or TRIALS >= 10 else ["--set", f"axes.trial={list(range(TRIALS))}"]
     work = Path(tempfile.mkdtemp(prefix="sm-bench-dask-"))
     single_threaded_workers()
     try:
@@ -139,16 +161,20 @@ def run(quick: bool = False) -> Section:
         cluster_start = time.perf_counter() - t0
         try:
             addr = cluster.scheduler_address
-            _run(work / "warm", experiment, ["--scheduler", addr])  # workers import + load numba caches once
+            # the workers import the project and load the numba caches once
+            _run(work / "warm", QUICK, ["--scheduler", addr], narrow=["--set", "axes.trial=[0]"])
             shutil.rmtree(work / "warm", ignore_errors=True)
             res = {
-                "local pool (-j 2)": _measure(work, "pool", experiment, ["-j", str(WORKERS)], repeats),
+                "local pool (-j 2)": _measure(work, "pool", experiment, ["-j", str(WORKERS)], repeats,
+                                              narrow=narrow),
                 "dask, own LocalCluster(2) per run": _measure(work, "dask-own", experiment,
-                                                              ["--executor", "dask", "-j", str(WORKERS)], repeats),
+                                                              ["--executor", "dask", "-j", str(WORKERS)], repeats,
+                                                              narrow=narrow),
                 "dask, running LocalCluster(2), batched": _measure(work, "dask-run", experiment,
-                                                                   ["--scheduler", addr], repeats),
+                                                                   ["--scheduler", addr], repeats, narrow=narrow),
                 "dask, running LocalCluster(2), 1 instance per task": _measure(
-                    work, "dask-b1", experiment, ["--scheduler", addr], repeats, {"STATEMERGE_DASK_BATCH": "1"}),
+                    work, "dask-b1", experiment, ["--scheduler", addr], repeats, {"STATEMERGE_DASK_BATCH": "1"},
+                    narrow=narrow),
             }
         finally:
             cluster.close()
@@ -164,7 +190,8 @@ def run(quick: bool = False) -> Section:
         running = res["dask, running LocalCluster(2), batched"]
         b1 = res["dask, running LocalCluster(2), 1 instance per task"]
         lines = [
-            f"Experiment `{experiment}` ({base['instances']} instances; stage functions' compute "
+            f"Experiment `{experiment}`{' narrowed to trials 0..' + str(TRIALS - 1) if narrow else ''} "
+            f"({base['instances']} instances; stage functions' compute "
             f"{fmt(base['compute'])} s in total), cold into a fresh store each run, median of {repeats} runs; "
             f"{WORKERS} single-threaded workers everywhere. LocalCluster start-up alone: {fmt(cluster_start)} s.",
             "", table, "",
@@ -182,14 +209,16 @@ def run(quick: bool = False) -> Section:
             shutil.rmtree(work / "perimeter", ignore_errors=True)
             _run(work / "perimeter", "perimeter", ["-j", str(WORKERS)])
             stores = [running["store"], work / "perimeter"]
-            proj_rows = []
+            check, _ = _project([FULL], stores, running["overhead"], WORKERS, tuple(narrow[1:]))
+            proj_rows = [[f"{WORKERS} (the sweep measured above: {fmt(running['wall'])} s)", fmt(check), "-"]]
             for w in (WORKERS, 10, 100):
                 span, crit = _project(["benchmarks", "perimeter"], stores, running["overhead"], w)
                 proj_rows.append([str(w), fmt(span + cluster_start), fmt(crit)])
             lines += ["", "Projection of the full sweep (`benchmarks`: 14 worlds x 10 trials, the 10 seeds; plus "
-                      "`perimeter`), from the measured stage times and the measured Dask overhead per instance, "
-                      "by greedy list scheduling of the DAG (the 2-worker row checks the model against the "
-                      "measurement above; it excludes the CLI's own start-up and planning):", "",
+                      "`perimeter`), from the measured stage times (a trial not run here costs the mean of the "
+                      "same stage and world over the trials run) and the measured Dask overhead per instance, "
+                      "by greedy list scheduling of the DAG (the first row replays the measured sweep, to check "
+                      "the model; projections exclude the CLI's own start-up and planning):", "",
                       md_table(["workers", "projected wall s", "critical path s"], proj_rows)]
         return Section(title="Dask executor: benchmark sweep on LocalCluster(2) vs the local pool",
                        body="\n".join(lines), order=60)
