@@ -15,6 +15,8 @@ whose worker process died is resubmitted (up to :data:`RETRIES` times).
 from __future__ import annotations
 
 import os
+import signal
+import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -54,8 +56,28 @@ class SerialExecutor:
         pass
 
 
-def _worker_init(registry: tuple[str, ...], sys_path: tuple[str, ...]) -> None:
+def _worker_init(registry: tuple[str, ...], sys_path: tuple[str, ...], parent: int = 0) -> None:
+    _die_with_parent(parent)
     load_registry(registry, sys_path)
+
+
+def _die_with_parent(parent: int) -> None:
+    """Linux: have the kernel kill this pool worker if the runner dies (kill -9 leaves no orphans).
+
+    An orphaned worker would finish its task and then wait forever on the dead runner's queue;
+    killing it is safe, since an artifact is published by one rename or not at all.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if parent and os.getppid() != parent:  # the runner died before prctl took effect
+        os._exit(1)
 
 
 class LocalExecutor:
@@ -71,7 +93,7 @@ class LocalExecutor:
         jobs, registry, sys_path = self._args
         single_threaded_workers()
         return ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
-                                   initializer=_worker_init, initargs=(registry, sys_path))
+                                   initializer=_worker_init, initargs=(registry, sys_path, os.getpid()))
 
     def submit(self, fn: Callable[[Task], dict[str, Any]], task: Task) -> Future:
         return self._pool.submit(fn, task)

@@ -69,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.reliability.concurrency", description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=20, help="trials (default 20)")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--budget-s", type=float, default=None, help="stop starting trials after this many seconds")
     args = ap.parse_args(argv)
     rep = Report("concurrency")
     work = Path(tempfile.mkdtemp(prefix="sm-conc-"))
@@ -83,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
                          f"{time.perf_counter() - t0:.1f}s)"
                          f"; per trial {READERS} readers + {FORCERS} forcers (--force ingest), started together, -j 1")
         for t in range(1, args.n + 1):
+            if args.budget_s is not None and time.perf_counter() - rep.t0 > args.budget_s:
+                rep.notes.append(f"time budget of {args.budget_s:.0f}s reached after {t - 1} of {args.n} trials")
+                break
             trial(rep, store, t, ref)
         rep.notes.append("D7 on the base commit: a forced run deleted the artifact other runs were about to read "
                          "(they exited 1); here forcers replace it under the key's exclusive lock and readers "

@@ -162,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=50, help="kills of each local kind (default 50)")
     ap.add_argument("--n-remote", type=int, default=20, help="kills of each S3 / Dask kind (default 20)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--budget-s", type=float, default=None,
+                    help="stop starting trials after this many seconds (a busy machine); n says how many ran")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
     rng = random.Random(args.seed)
@@ -174,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         for kind in ("runner", "worker"):
             done = 0
             attempts = 0
-            while done < args.n and attempts < 4 * args.n:
+            while done < args.n and attempts < 4 * args.n and not _over(rep, args.budget_s, kind):
                 attempts += 1
                 delay = rng.uniform(0.2, wall)
                 if kind == "runner":
@@ -184,8 +186,8 @@ def main(argv: list[str] | None = None) -> int:
                 shutil.rmtree(work / f"{kind[0]}{attempts}", ignore_errors=True)
         rep.notes.append("a worker kill: SIGKILL to one of the runner's pool processes; the runner replaces the "
                          "broken pool and resubmits the lost tasks (up to 2 times)")
-        if args.n_remote:
-            remote(rep, work, args.n_remote, ref, wall, rng)
+        if args.n_remote and not _over(rep, args.budget_s, "remote"):
+            remote(rep, work, args.n_remote, ref, wall, rng, args.budget_s)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     path = rep.write(args.out)
@@ -193,7 +195,17 @@ def main(argv: list[str] | None = None) -> int:
     return 1 if rep.failures else 0
 
 
-def remote(rep: Report, work: Path, n: int, ref: dict, wall: float, rng: random.Random) -> None:
+def _over(rep: Report, budget_s: float | None, what: str) -> bool:
+    if budget_s is None or time.perf_counter() - rep.t0 < budget_s:
+        return False
+    note = f"time budget of {budget_s:.0f}s reached: stopped before finishing ({what})"
+    if note not in rep.notes:
+        rep.notes.append(note)
+    return True
+
+
+def remote(rep: Report, work: Path, n: int, ref: dict, wall: float, rng: random.Random,
+           budget_s: float | None = None) -> None:
     import logging
 
     try:
@@ -208,7 +220,7 @@ def remote(rep: Report, work: Path, n: int, ref: dict, wall: float, rng: random.
         assert cli(s3.bucket(), *BASE_ARGS, "-j", "1").returncode == 0
         s3_wall = time.perf_counter() - t0
         done = attempts = 0
-        while done < n and attempts < 4 * n:
+        while done < n and attempts < 4 * n and not _over(rep, budget_s, "runner on S3"):
             attempts += 1
             done += kill_runner_s3(rep, s3, rng.uniform(0.2, s3_wall), ref)
         rep.notes.append(f"runner on S3: uninterrupted wall {s3_wall:.1f}s (-j 1, moto server on 127.0.0.1)")
@@ -221,7 +233,7 @@ def remote(rep: Report, work: Path, n: int, ref: dict, wall: float, rng: random.
         assert cli(work / "dask-warm", *BASE_ARGS, "--scheduler", addr).returncode == 0
         d_wall = time.perf_counter() - t0
         done = attempts = 0
-        while done < n and attempts < 4 * n:
+        while done < n and attempts < 4 * n and not _over(rep, budget_s, "dask worker"):
             attempts += 1
             done += kill_dask_worker(rep, work, attempts, rng.uniform(0.5, d_wall), ref, addr, rng)
             shutil.rmtree(work / f"d{attempts}", ignore_errors=True)

@@ -72,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=1, help="inject at every k-th write index (default 1: all)")
     ap.add_argument("--no-tmpfs", action="store_true")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--budget-s", type=float, default=None, help="stop starting cases after this many seconds")
     args = ap.parse_args(argv)
     rep = Report("resource")
     work = Path(tempfile.mkdtemp(prefix="sm-res-"))
@@ -83,10 +84,18 @@ def main(argv: list[str] | None = None) -> int:
         n_arts = len({(s, k) for s, k, _ in ref})
         writes = len(ref) + n_arts  # every file plus each manifest
         rep.notes.append(f"run: pipeline run {' '.join(BASE_ARGS[1:])} -j 1: {n_arts} artifacts, {writes} file writes")
-        for fault, text in ERRORS.items():
-            for n in range(1, writes + 1, args.every):
+        import time
+
+        over = False
+        for n in range(1, writes + 1, args.every):  # both faults at each write index, so a budget cuts evenly
+            for fault, text in ERRORS.items():
+                if args.budget_s is not None and time.perf_counter() - rep.t0 > args.budget_s:
+                    over = True
+                    break
                 _case(rep, f"injected {fault}", work / f"{fault}{n}", ref, {"STATEMERGE_FAULT": f"{fault}:{n}"}, text)
                 shutil.rmtree(work / f"{fault}{n}", ignore_errors=True)
+        if over:
+            rep.notes.append(f"time budget of {args.budget_s:.0f}s reached: not every write index was tried")
         if not args.no_tmpfs:
             tmpfs_cases(rep, work, ref, [16, 64, 128, 256, 384, 512])
     finally:
