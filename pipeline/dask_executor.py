@@ -12,14 +12,16 @@ take as valid; the scheduler reruns its tasks on another worker (``execute`` is
 idempotent: it reuses an artifact that was published meanwhile), and the runner accepts
 an instance only once the store holds its complete manifest.
 
-**Batching.** Most benchmark stages take milliseconds, while a Dask task costs about a
-millisecond of scheduler and transfer overhead plus our own per-call cost, so instances
-that are ready together are grouped into one task (:func:`batch_size`): at most
-``ceil(ready / (WAVES * workers))`` instances per task (so every worker still gets several
-tasks to balance the load), and no more than ``TARGET_BATCH_S`` seconds of work by the
-running mean of the stage's measured cost in this run (``FIRST_BATCH`` instances while a
-stage has no measurement yet). ``bench/bench_dask.py`` measures the overhead per task and
-the effect of the batch size.
+**Batching.** A Dask task costs about a millisecond of scheduler and transfer overhead,
+and our own per-instance cost (reading inputs, hashing, writing) comes on top, so
+instances of a stage measured to take only milliseconds are grouped into one task
+(:func:`batch_size`): at most ``TARGET_BATCH_S`` seconds of work by the running mean of the
+stage's measured cost in this run, and at most ``ceil(ready / (WAVES * workers))``
+instances, so that every worker still gets several tasks. A stage not yet measured goes
+one instance per task (``FIRST_BATCH``): a batch returns only when all its instances are
+done, which holds back their dependents, and on the benchmark sweep (instances of tens
+to hundreds of milliseconds) one instance per task was the faster choice
+(``bench/bench_dask.py``, BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -38,12 +40,12 @@ from statemerge.pipeline.execute import Task, execute_batch
 
 __all__ = ["DaskExecutor", "batch_size", "TARGET_BATCH_S", "WAVES", "FIRST_BATCH", "MAX_BATCH"]
 
-#: seconds of work aimed at per Dask task
-TARGET_BATCH_S = 0.25
+#: seconds of work aimed at per Dask task (batching only pays for stages of a few ms)
+TARGET_BATCH_S = 0.05
 #: at least this many tasks per worker out of one ready set (load balance)
 WAVES = 4
 #: instances per task of a stage whose cost has not been measured yet in this run
-FIRST_BATCH = 4
+FIRST_BATCH = 1
 #: never more instances than this in one task
 MAX_BATCH = 64
 

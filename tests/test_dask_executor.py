@@ -50,14 +50,14 @@ def _hashes(root: Path) -> dict[tuple[str, str, str], str]:
 
 
 def test_batch_size_choice() -> None:
-    from statemerge.pipeline.dask_executor import FIRST_BATCH, MAX_BATCH, batch_size
+    from statemerge.pipeline.dask_executor import FIRST_BATCH, MAX_BATCH, TARGET_BATCH_S, batch_size
 
     assert batch_size(1, 2, None) == 1
-    assert batch_size(1000, 2, None) == FIRST_BATCH  # unmeasured stage: small batches first
-    assert batch_size(1000, 2, 0.001) == 125 if MAX_BATCH >= 125 else MAX_BATCH
-    assert batch_size(1000, 2, 0.005) == 50  # 0.25 s of work per task
-    assert batch_size(16, 2, 0.001) == 2  # still 4 tasks per worker
-    assert batch_size(1000, 2, 3.0) == 1  # slow stages go one per task
+    assert batch_size(1000, 2, None) == FIRST_BATCH  # unmeasured stage
+    assert batch_size(1000, 2, 0.0005) == min(MAX_BATCH, int(TARGET_BATCH_S / 0.0005))  # tiny: batched
+    assert batch_size(1000, 2, TARGET_BATCH_S / 10) == 10
+    assert batch_size(16, 2, 0.0001) == 2  # still 4 tasks per worker
+    assert batch_size(1000, 2, 0.3) == 1  # stages of 0.1 s and more go one per task
 
 
 def test_same_keys_and_bytes_as_the_local_pool(cluster: str, tmp_path: Path) -> None:
