@@ -161,9 +161,13 @@ class ObjectStore:
         return data
 
     def local_copy(self, art: Artifact, output: str) -> Path:
-        """The output downloaded (and hash-checked) into the local cache, named by its sha256."""
+        """The output downloaded (and hash-checked) into the local cache: ``<sha256>/<file name>``.
+
+        The file keeps its name (``log.mcap``), as in a local store: a stage that records its
+        input's name (ingest does) then writes the same bytes whichever store it reads from.
+        """
         info = art.info(output)
-        dest = self.cache / f"{info['sha256']}{Path(info['name']).suffix}"
+        dest = self.cache / str(info["sha256"]) / Path(str(info["name"])).name
         try:
             if dest.stat().st_size == info["bytes"]:
                 return dest

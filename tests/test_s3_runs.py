@@ -78,3 +78,19 @@ def test_writer_killed_mid_publish_leaves_nothing_served(toy: Path, s3_url: str)
     assert out["ran"] == 7 and _consistent(s3_url) == 7
     assert store.clean_tmp() == 1  # the killed writer's unreferenced w- prefix
     assert not [p for p in store.fs.find(store.prefix) if any(p.endswith(u) for u in uploaded)]  # type: ignore
+
+
+def test_file_inputs_give_the_same_bytes_as_a_local_store(s3_url: str, tmp_path: Path) -> None:  # noqa: F811
+    """ingest records its log's file name: the downloaded copy must keep it (it was <sha256>.mcap)."""
+    from conftest import REPO
+
+    args = ["run", "smoke_bw_sga:ingest", "--set", "axes.trial=[0]", "-q", "-j", "1"]
+    run_cli(REPO, "--store", s3_url, *args, env={"STATEMERGE_CACHE": str(tmp_path / "cache")})
+    run_cli(REPO, "--store", str(tmp_path / "local"), *args)
+
+    def hashes(url: str) -> dict:
+        return {(a.stage, a.key, o): f["sha256"] for a in open_store(url).iter_artifacts()
+                for o, f in a.manifest["files"].items()}
+
+    a, b = hashes(s3_url), hashes(str(tmp_path / "local"))
+    assert a and a == b
