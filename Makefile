@@ -36,6 +36,9 @@ bench: install
 reliability: install
 	$(BIN)/python -m bench.reliability.fuzz_ingest
 	$(BIN)/python -m bench.reliability.bad_config
+	$(BIN)/python -m bench.reliability.crash
+	$(BIN)/python -m bench.reliability.concurrency
+	$(BIN)/python -m bench.reliability.resource
 	$(BIN)/python -m bench.reliability.report
 
 experiments: install
