@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from statemerge.pipeline.codeversion import configure_kernel_cache, library_versions
-from statemerge.pipeline.errors import StatemergeError, StoreError, UsageError
+from statemerge.pipeline.errors import StoreError, UsageError
 from statemerge.pipeline.schema import TableSchema, validate_table
 from statemerge.pipeline.stage import REGISTRY, Item, Table
 from statemerge.pipeline.store import Store, open_store, read_verified
