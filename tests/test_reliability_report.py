@@ -42,3 +42,16 @@ def test_a_malformed_suite_document_is_named(tmp_path: Path) -> None:
     (tmp_path / "x.json").write_text(json.dumps({"suite": "x", "cases": {}}))
     with pytest.raises(SystemExit, match=r"x.json: field 'machine' missing"):
         load_suites(tmp_path)
+
+
+def test_cases_with_several_checks_and_kills_that_did_nothing(tmp_path: Path) -> None:
+    """A fuzz case records one outcome per check (strict, recover, ...): the case counts once. A crash draw
+    that fell after the run ended is no kill and does not count."""
+    fuzz = _doc("fuzz_ingest", {"bitflip": {"n": 3, "outcomes": {"strict:ok": 3, "recover:exact": 2,
+                                                                  "recover:lost": 1}}},
+                [{"kind": "bitflip", "detail": "recover lost a message"}])
+    crash = _doc("crash", {"runner": {"n": 4, "outcomes": {"rerun completed, identical bytes": 4}},
+                           "no kill (the moment drawn fell after the run)": {"n": 9, "outcomes": {"runner": 9}}}, [])
+    assert tally(fuzz) == {"cases": 3, "passed": 2, "failed": 1}
+    assert tally(crash) == {"cases": 4, "passed": 4, "failed": 0}
+    assert "Kills survived (crash): 4 of 4." in render([crash])

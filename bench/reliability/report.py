@@ -49,24 +49,30 @@ def load_suites(folder: Path = OUT) -> list[dict[str, Any]]:
     return sorted(docs, key=lambda d: d["suite"])
 
 
-def _counted(outcome: str) -> bool:
-    return "not counted" not in outcome
+def _counted(kind: str) -> bool:
+    """A kind of case that counts: not a draw that did nothing (a kill timed after the run ended)."""
+    return "not counted" not in kind and "no kill" not in kind
 
 
 def tally(doc: dict[str, Any]) -> dict[str, int]:
-    """cases, passed and failed of one suite (outcomes marked 'not counted' left out)."""
-    bad = {(f.get("kind"), f.get("outcome")) for f in doc["failures"] if isinstance(f, dict)}
-    cases = passed = failed = 0
+    """cases, passed and failed of one suite. A kind's ``n`` cases count, less the outcomes marked 'not
+    counted' when the outcomes are one per case; a suite whose cases record one outcome per check (several
+    per case) counts ``n``. A failure entry fails one case of its kind."""
+    failed_by_kind: dict[str, int] = {}
+    for f in doc["failures"]:
+        if isinstance(f, dict):
+            failed_by_kind[str(f.get("kind"))] = failed_by_kind.get(str(f.get("kind")), 0) + 1
+    cases = failed = 0
     for kind, c in doc["cases"].items():
-        for outcome, n in c["outcomes"].items():
-            if not _counted(outcome):
-                continue
-            cases += n
-            if (kind, outcome) in bad:
-                failed += n
-            else:
-                passed += n
-    return {"cases": cases, "passed": passed, "failed": failed}
+        if not _counted(kind):
+            continue
+        n = int(c["n"])
+        outcomes = c.get("outcomes", {})
+        if sum(outcomes.values()) == n:  # one outcome per case
+            n -= sum(v for o, v in outcomes.items() if not _counted(o))
+        cases += n
+        failed += min(n, failed_by_kind.get(kind, 0))
+    return {"cases": cases, "passed": cases - failed, "failed": failed}
 
 
 def _fmt_limit(v: Any) -> str:
