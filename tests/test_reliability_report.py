@@ -54,4 +54,4 @@ def test_cases_with_several_checks_and_kills_that_did_nothing(tmp_path: Path) ->
                            "no kill (the moment drawn fell after the run)": {"n": 9, "outcomes": {"runner": 9}}}, [])
     assert tally(fuzz) == {"cases": 3, "passed": 2, "failed": 1}
     assert tally(crash) == {"cases": 4, "passed": 4, "failed": 0}
-    assert "Kills survived (crash): 4 of 4." in render([crash])
+    assert "Kills survived (crash): 4 of 4." in render([{**crash, "_file": "crash.json"}])
