@@ -533,7 +533,9 @@ def gc(obj: Ctx, dry_run: bool, forget_runs: bool) -> None:
         click.echo(f"{'would remove' if dry_run else 'removed'} {a.stage} {a.key[:12]} {a.manifest.get('label')}")
         if not dry_run:
             store.remove(a)
-    tmp = 0 if dry_run else store.clean_tmp()
+    # A local writer's temp dir names its pid, so gc removes only dead writers'; an object store has no pid
+    # to tell a live writer's upload from a killed one's, so there only uploads older than an hour go.
+    tmp = 0 if dry_run else store.clean_tmp(older_than_s=3600 if is_url(store.url) else 0)
     click.echo(f"{len(doomed)} artifacts {'to remove' if dry_run else 'removed'}, {tmp} temp dirs cleaned; "
                f"{len(keep)} reachable keys kept ({len(cfg.experiments)} experiments, {len(runs)} recorded runs)")
 
