@@ -74,6 +74,9 @@ def test_writer_killed_mid_publish_leaves_nothing_served(toy: Path, s3_url: str)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert _consistent(s3_url) == 0  # files without a manifest are not an artifact
+    # gc cannot tell a fresh upload from a live writer's: it leaves uploads younger than an hour alone
+    run_cli(toy, "--store", s3_url, "gc")
+    assert sorted(p for p in store.fs.find(store.prefix) if "/w-" in p) == sorted(uploaded)  # type: ignore
     out = json.loads(run_cli(toy, "--store", s3_url, "run", "toy", "--json").stdout)
     assert out["ran"] == 7 and _consistent(s3_url) == 7
     assert store.clean_tmp() == 1  # the killed writer's unreferenced w- prefix
