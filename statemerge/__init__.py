@@ -9,6 +9,7 @@ and ``statemerge.schemas``; the folders ``pipeline/``, ``stages/``, ``datasets/`
 
 from __future__ import annotations
 
+import importlib
 from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
@@ -19,15 +20,16 @@ if TYPE_CHECKING:  # pragma: no cover
 
 def __getattr__(name: str) -> Any:
     # Resolved lazily, like statemerge.algorithms itself: `import statemerge.pipeline` stays light and the
-    # pipeline's code versions do not depend on every algorithm module.
-    from statemerge import algorithms
-
+    # pipeline's code versions do not depend on every algorithm module. importlib, not `from statemerge import
+    # algorithms`: the latter asks this very hook for `algorithms` first (hasattr) and recurses in a fresh session.
+    if name.startswith("__"):
+        raise AttributeError(f"module 'statemerge' has no attribute {name!r}")
+    algorithms = importlib.import_module("statemerge.algorithms")
     if name in algorithms.EXPORTS:
         return getattr(algorithms, name)
     raise AttributeError(f"module 'statemerge' has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
-    from statemerge import algorithms
-
+    algorithms = importlib.import_module("statemerge.algorithms")
     return sorted(set(globals()) | set(algorithms.EXPORTS))

@@ -38,6 +38,26 @@ def test_all_lists_every_export() -> None:
         assert getattr(statemerge, name) is getattr(alg, name)
 
 
+@pytest.mark.parametrize("code", [
+    "import statemerge as sm; print(sm.SMTC.__name__)",
+    "from statemerge import SGA; print(SGA.__name__)",
+    "from statemerge import pipeline; print(pipeline.__name__)",
+    "import statemerge as sm; print(len(dir(sm)) > 20)",
+])
+def test_exports_resolve_in_a_fresh_session(code: str) -> None:
+    # the first access of a lazy export, before anything imported statemerge.algorithms (it once recursed)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-800:]
+
+
+def test_a_fresh_session_gets_the_parameter_error() -> None:
+    code = ("import statemerge as sm\ntry:\n    sm.SGA(eta=-1).fit(([0, 1, 0], [0, 0, -1], [3]))\n"
+            "except ValueError as e:\n    print(e)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-800:]
+    assert "parameter 'eta'" in p.stdout and "-1" in p.stdout
+
+
 def test_every_learner_is_found_and_exported() -> None:
     names = {c.__name__ for c in LEARNERS}
     assert {"SMTC", "BFMM", "BaumWelch", "SGA", "RingHMM"} <= names
