@@ -97,7 +97,8 @@ def _echo_json(obj: Any) -> None:
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--config", "config", type=click.Path(dir_okay=False), default=None,
-              help="Experiment config (default: ./pipeline.toml or $STATEMERGE_CONFIG).")
+              help="Experiment config (default: $STATEMERGE_CONFIG, else the first pipeline.toml "
+                   "in this folder or a folder above it).")
 @click.option("--store", "store", type=click.Path(file_okay=False), default=None,
               help=f"Artifact store: a directory, file:// or s3://bucket/prefix URL "
                    f"(default: from the config, ./artifacts, or ${STORE_ENV}).")
