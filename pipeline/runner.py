@@ -97,12 +97,26 @@ class LocalExecutor:
                                    initializer=_worker_init, initargs=(registry, sys_path, os.getpid()))
 
     def submit(self, fn: Callable[[Task], dict[str, Any]], task: Task) -> Future:
-        return self._pool.submit(fn, task)
+        try:
+            return self._pool.submit(fn, task)
+        except BrokenProcessPool:  # it broke before the runner saw a failed future: its tasks come back too
+            self.restart()
+            return self._pool.submit(fn, task)
 
     def restart(self) -> None:
-        """A fresh pool, if a worker's death broke the current one (idempotent)."""
+        """A fresh pool, if a worker's death broke the current one (idempotent).
+
+        The broken pool's processes are killed: the pool spawns workers on demand, and one spawned while
+        it broke is missed by its own terminate step (CPython 3.11), so it waits for work forever and the
+        pool's manager thread waits for it, which hangs the runner at exit. Killing a worker is safe: an
+        artifact is published by one rename or not at all, and its tasks are resubmitted.
+        """
         if getattr(self._pool, "_broken", False):
+            stale = list((getattr(self._pool, "_processes", None) or {}).values())
             self._pool.shutdown(wait=False, cancel_futures=True)
+            for proc in stale:
+                if proc.is_alive():
+                    proc.kill()
             self._pool = self._new_pool()
 
     def shutdown(self) -> None:

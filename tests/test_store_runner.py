@@ -172,6 +172,35 @@ def test_killed_pool_worker_is_retried_and_the_run_completes(toy: Path) -> None:
     _consistent(toy / "artifacts")
 
 
+def test_a_broken_pool_leaves_no_worker_alive_and_submit_recovers() -> None:
+    """The CPython 3.11 race the crash suite hit (1 of about 70 worker kills): the pool spawns workers on
+    demand, and one spawned while the pool broke is missed by its terminate step, so it waits for work
+    forever, the pool's manager thread joins it forever, and the runner hangs at exit. Here the missed
+    worker is played by a process put into the broken pool's table: restart must kill it."""
+    import multiprocessing as mp
+    from concurrent.futures.process import BrokenProcessPool
+
+    from statemerge.pipeline.runner import LocalExecutor
+
+    ex = LocalExecutor(2, (), ())
+    missed = None
+    try:
+        broken = ex._pool
+        with pytest.raises(BrokenProcessPool):
+            broken.submit(os._exit, 1).result(timeout=60)
+        broken._executor_manager_thread.join(timeout=30)  # its terminate step is over
+        missed = mp.get_context("spawn").Process(target=time.sleep, args=(600,))
+        missed.start()
+        broken._processes[missed.pid] = missed
+        assert ex.submit(abs, -3).result(timeout=60) == 3  # a submit to the broken pool starts a new one
+        missed.join(timeout=10)
+        assert not missed.is_alive(), "a process of the broken pool survived the restart"
+    finally:
+        ex.shutdown()
+        if missed is not None and missed.is_alive():
+            missed.kill()
+
+
 @pytest.mark.skipif(sys.platform != "linux", reason="reads /proc")
 def test_store_url_file_scheme(toy: Path) -> None:
     url = f"file://{toy / 'elsewhere'}"

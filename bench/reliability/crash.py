@@ -24,6 +24,7 @@ import os
 import random
 import shutil
 import signal
+import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -40,6 +41,10 @@ from bench.reliability.store_common import (
     popen,
     wait_gone,
 )
+
+#: a killed worker's run that has not ended this long after the kill counts as a hang (an uninterrupted run
+#: takes seconds)
+HANG_S = 300.0
 
 
 def _reference(work: Path) -> tuple[dict, float]:
@@ -77,6 +82,25 @@ def _check(rep: Report, kind: str, store: Path | str, ref: dict, first_rc: int |
         return
     rep.add(kind, "rerun completed, identical bytes" if first_rc != 0 or kind == "runner"
             else "run completed, identical bytes")
+
+
+def _finish(rep: Report, kind: str, p: subprocess.Popen, timeout_s: float, note: str) -> bool:
+    """Wait for the interrupted run to end by itself; a run still alive after ``timeout_s`` is a hang,
+    recorded as a failure (then killed with its workers), not a crash of the suite."""
+    try:
+        p.communicate(timeout=timeout_s)
+        return True
+    except subprocess.TimeoutExpired:
+        kids = pool_workers(p.pid)
+        p.kill()
+        for k in kids:
+            try:
+                os.kill(k, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        p.communicate()
+        rep.add(kind, "hang: the run did not end", {"timeout_s": timeout_s, "note": note})
+        return False
 
 
 def kill_runner(rep: Report, work: Path, i: int, delay: float, ref: dict) -> bool:
@@ -124,7 +148,8 @@ def kill_dask_worker(rep: Report, work: Path, i: int, delay: float, ref: dict, a
         victim = pids.get(rng.choice(busy))
         if victim:
             os.kill(victim, signal.SIGKILL)
-    p.communicate(timeout=900)
+    if not _finish(rep, "dask worker", p, HANG_S, f"killed at {delay:.2f}s"):
+        return True
     _check(rep, "dask worker", store, ref, p.returncode, f"killed at {delay:.2f}s; first run exit {p.returncode}",
            ("--scheduler", addr))
     with Client(addr, timeout="20s") as client:  # the nanny's replacement worker is up again
@@ -152,8 +177,9 @@ def kill_worker(rep: Report, work: Path, i: int, delay: float, ref: dict, rng: r
         os.kill(victim, signal.SIGKILL)
     except ProcessLookupError:
         pass
-    _, err = p.communicate(timeout=600)
-    _check(rep, "worker", store, ref, p.returncode, f"worker killed at {delay:.2f}s; first run exit {p.returncode}")
+    if _finish(rep, "worker", p, HANG_S, f"worker killed at {delay:.2f}s"):
+        _check(rep, "worker", store, ref, p.returncode,
+               f"worker killed at {delay:.2f}s; first run exit {p.returncode}")
     return True
 
 
