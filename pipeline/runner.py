@@ -112,15 +112,21 @@ class LocalExecutor:
         artifact is published by one rename or not at all, and its tasks are resubmitted.
         """
         if getattr(self._pool, "_broken", False):
-            stale = list((getattr(self._pool, "_processes", None) or {}).values())
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            for proc in stale:
-                if proc.is_alive():
-                    proc.kill()
+            self._discard_broken()
             self._pool = self._new_pool()
 
+    def _discard_broken(self) -> None:
+        stale = list((getattr(self._pool, "_processes", None) or {}).values())
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for proc in stale:
+            if proc.is_alive():
+                proc.kill()
+
     def shutdown(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        if getattr(self._pool, "_broken", False):  # a run that ends on a broken pool must not hang at exit either
+            self._discard_broken()
+        else:
+            self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def single_threaded_workers() -> None:

@@ -201,6 +201,30 @@ def test_a_broken_pool_leaves_no_worker_alive_and_submit_recovers() -> None:
             missed.kill()
 
 
+def test_shutting_down_a_broken_pool_leaves_no_worker_alive() -> None:
+    """The same race when the run ends on the broken pool (its retries spent): shutdown must not wait."""
+    import multiprocessing as mp
+    from concurrent.futures.process import BrokenProcessPool
+
+    from statemerge.pipeline.runner import LocalExecutor
+
+    ex = LocalExecutor(2, (), ())
+    broken = ex._pool
+    with pytest.raises(BrokenProcessPool):
+        broken.submit(os._exit, 1).result(timeout=60)
+    broken._executor_manager_thread.join(timeout=30)
+    missed = mp.get_context("spawn").Process(target=time.sleep, args=(600,))
+    missed.start()
+    broken._processes[missed.pid] = missed
+    try:
+        ex.shutdown()
+        missed.join(timeout=10)
+        assert not missed.is_alive(), "a process of the broken pool survived the shutdown"
+    finally:
+        if missed.is_alive():
+            missed.kill()
+
+
 @pytest.mark.skipif(sys.platform != "linux", reason="reads /proc")
 def test_store_url_file_scheme(toy: Path) -> None:
     url = f"file://{toy / 'elsewhere'}"

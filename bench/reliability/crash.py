@@ -153,7 +153,7 @@ def kill_dask_worker(rep: Report, work: Path, i: int, delay: float, ref: dict, a
     _check(rep, "dask worker", store, ref, p.returncode, f"killed at {delay:.2f}s; first run exit {p.returncode}",
            ("--scheduler", addr))
     with Client(addr, timeout="20s") as client:  # the nanny's replacement worker is up again
-        client.wait_for_workers(2, timeout=120)
+        client.wait_for_workers(2, timeout=120)  # raises when it is not: remote() records that and stops
     return True
 
 
@@ -213,7 +213,10 @@ def main(argv: list[str] | None = None) -> int:
         rep.notes.append("a worker kill: SIGKILL to one of the runner's pool processes; the runner replaces the "
                          "broken pool and resubmits the lost tasks (up to 2 times)")
         if args.n_remote and not _over(rep, args.budget_s, "remote"):
-            remote(rep, work, args.n_remote, ref, wall, rng, args.budget_s)
+            try:
+                remote(rep, work, args.n_remote, ref, wall, rng, args.budget_s)
+            except Exception as exc:  # the cluster or the S3 server itself gave out: keep what was measured
+                rep.notes.append(f"the S3 / Dask kinds stopped early: {type(exc).__name__}: {str(exc)[:200]}")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     path = rep.write(args.out)
